@@ -1,0 +1,304 @@
+"""Shared helpers for building / loading lerobot-0.6.1 PI05 reference models.
+
+lerobot hard-codes the model sizes (``get_gemma_config`` tables, vocab 257152, SigLIP So400m
+vision tower with intermediate 4304 / projection 2048). To build arbitrary (tiny) sizes we
+patch three module globals of ``lerobot.policies.pi05.modeling_pi05`` for the duration of
+model construction only (``patched_sizes``):
+
+* ``get_gemma_config``: "gemma_2b" -> architecture["vlm"], "gemma_300m" -> architecture["expert"]
+  (the config keeps lerobot's default variant names, which PI05Config validates),
+* ``PaliGemmaForConditionalGenerationWithPiGemma``: fixes up the HF PaliGemma config that
+  ``PaliGemmaWithExpertModel.__init__`` produced (vision sizes, projection_dim, vocab) right
+  before the real class is instantiated,
+* ``PiGemmaForCausalLM``: same for the action expert's GemmaConfig (vocab only).
+
+Everything else (forward code, masks, dtype handling) is lerobot's, unmodified.
+
+Checkpoint schema (``config.json``): lerobot's serialised PI05Config (``"type": "pi05"``) plus
+``"architecture": {"vlm": {...}, "expert": {...}, "vision": {...}}``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import struct
+import tempfile
+from pathlib import Path
+
+import torch
+
+import draccus
+from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
+from lerobot.policies.pi05 import modeling_pi05
+from lerobot.policies.pi05.configuration_pi05 import PI05Config
+from lerobot.policies.pi05.modeling_pi05 import GemmaConfig as _LeGemmaConfig
+from lerobot.policies.pi05.modeling_pi05 import PI05Policy
+
+VLM_KEYS = ("width", "depth", "mlp_dim", "num_heads", "num_kv_heads", "head_dim", "vocab_size")
+EXPERT_KEYS = ("width", "depth", "mlp_dim", "num_heads", "num_kv_heads", "head_dim")
+VISION_KEYS = (
+    "hidden_size",
+    "intermediate_size",
+    "num_hidden_layers",
+    "num_attention_heads",
+    "patch_size",
+    "image_size",
+)
+
+# Sizes lerobot builds for paligemma_variant="gemma_2b", action_expert_variant="gemma_300m".
+FULL_ARCHITECTURE = {
+    "vlm": dict(width=2048, depth=18, mlp_dim=16384, num_heads=8, num_kv_heads=1, head_dim=256, vocab_size=257152),
+    "expert": dict(width=1024, depth=18, mlp_dim=4096, num_heads=8, num_kv_heads=1, head_dim=256),
+    "vision": dict(
+        hidden_size=1152,
+        intermediate_size=4304,
+        num_hidden_layers=27,
+        num_attention_heads=16,
+        patch_size=14,
+        image_size=224,
+    ),
+}
+
+CAMERA_KEYS = [
+    "observation.images.base_0_rgb",
+    "observation.images.left_wrist_0_rgb",
+    "observation.images.right_wrist_0_rgb",
+]
+
+
+def validate_architecture(arch: dict) -> None:
+    for part, keys in (("vlm", VLM_KEYS), ("expert", EXPERT_KEYS), ("vision", VISION_KEYS)):
+        got = set(arch[part])
+        if got != set(keys):
+            raise ValueError(f"architecture.{part}: expected keys {sorted(keys)}, got {sorted(got)}")
+    v, e = arch["vlm"], arch["expert"]
+    # The expert attends to the VLM's KV cache layer by layer.
+    for k in ("depth", "num_kv_heads", "head_dim"):
+        if v[k] != e[k]:
+            raise ValueError(f"vlm.{k} ({v[k]}) must equal expert.{k} ({e[k]})")
+    if arch["vision"]["image_size"] % arch["vision"]["patch_size"]:
+        raise ValueError("vision.image_size must be a multiple of vision.patch_size")
+
+
+@contextlib.contextmanager
+def patched_sizes(arch: dict):
+    """Make lerobot's PI05Pytorch constructor build the sizes in `arch` (see module doc)."""
+    validate_architecture(arch)
+    vlm, expert, vision = arch["vlm"], arch["expert"], arch["vision"]
+    vocab = vlm["vocab_size"]
+
+    orig_get = modeling_pi05.get_gemma_config
+    orig_pali = modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma
+    orig_expert = modeling_pi05.PiGemmaForCausalLM
+
+    def get_gemma_config(variant):
+        src = {"gemma_2b": vlm, "gemma_300m": expert}.get(variant)
+        if src is None:
+            raise ValueError(f"patched get_gemma_config: unexpected variant {variant}")
+        return _LeGemmaConfig(**{k: src[k] for k in EXPERT_KEYS})
+
+    def make_paligemma(config):
+        vc = config.vision_config
+        vc.hidden_size = vision["hidden_size"]
+        vc.intermediate_size = vision["intermediate_size"]
+        vc.num_hidden_layers = vision["num_hidden_layers"]
+        vc.num_attention_heads = vision["num_attention_heads"]
+        vc.patch_size = vision["patch_size"]
+        vc.image_size = vision["image_size"]
+        vc.projection_dim = vlm["width"]  # projector maps vision hidden -> VLM width
+        vc.vocab_size = vocab
+        config.projection_dim = vlm["width"]
+        config.hidden_size = vlm["width"]
+        config._vocab_size = vocab  # noqa: SLF001
+        config.vocab_size = vocab
+        config.image_token_index = vocab
+        config.text_config.vocab_size = vocab
+        config.text_config.num_image_tokens = (vc.image_size // vc.patch_size) ** 2
+        return orig_pali(config=config)
+
+    def make_expert(config):
+        config.vocab_size = vocab
+        return orig_expert(config=config)
+
+    modeling_pi05.get_gemma_config = get_gemma_config
+    modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma = make_paligemma
+    modeling_pi05.PiGemmaForCausalLM = make_expert
+    try:
+        yield
+    finally:
+        modeling_pi05.get_gemma_config = orig_get
+        modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma = orig_pali
+        modeling_pi05.PiGemmaForCausalLM = orig_expert
+
+
+def check_built_sizes(model: "modeling_pi05.PI05Pytorch", arch: dict) -> None:
+    """Assert the constructed modules really have the sizes of `arch` (guards the patching)."""
+    pwe = model.paligemma_with_expert
+    lm = pwe.paligemma.model.language_model
+    vt = pwe.paligemma.model.vision_tower
+    vlm, expert, vision = arch["vlm"], arch["expert"], arch["vision"]
+    assert lm.embed_tokens.weight.shape == (vlm["vocab_size"], vlm["width"]), lm.embed_tokens.weight.shape
+    assert len(lm.layers) == vlm["depth"]
+    a = lm.layers[0].self_attn
+    assert a.q_proj.weight.shape == (vlm["num_heads"] * vlm["head_dim"], vlm["width"])
+    assert a.k_proj.weight.shape == (vlm["num_kv_heads"] * vlm["head_dim"], vlm["width"])
+    assert lm.layers[0].mlp.gate_proj.weight.shape == (vlm["mlp_dim"], vlm["width"])
+    ex = pwe.gemma_expert.model
+    assert len(ex.layers) == expert["depth"]
+    a = ex.layers[0].self_attn
+    assert a.q_proj.weight.shape == (expert["num_heads"] * expert["head_dim"], expert["width"])
+    assert a.k_proj.weight.shape == (expert["num_kv_heads"] * expert["head_dim"], expert["width"])
+    assert ex.layers[0].mlp.gate_proj.weight.shape == (expert["mlp_dim"], expert["width"])
+    assert pwe.gemma_expert.lm_head.weight.shape[0] == vlm["vocab_size"]
+    emb = vt.vision_model.embeddings
+    p = vision["patch_size"]
+    assert emb.patch_embedding.weight.shape == (vision["hidden_size"], 3, p, p)
+    assert emb.position_embedding.weight.shape[0] == (vision["image_size"] // p) ** 2
+    enc = vt.vision_model.encoder
+    assert len(enc.layers) == vision["num_hidden_layers"]
+    assert enc.layers[0].mlp.fc1.weight.shape == (vision["intermediate_size"], vision["hidden_size"])
+    assert enc.layers[0].self_attn.num_heads == vision["num_attention_heads"]
+    proj = pwe.paligemma.model.multi_modal_projector.linear
+    assert proj.weight.shape == (vlm["width"], vision["hidden_size"])
+
+
+def make_pi05_config(
+    *,
+    n_cameras: int,
+    image_size: int,
+    chunk_size: int,
+    max_action_dim: int,
+    max_state_dim: int,
+    num_inference_steps: int,
+    tokenizer_max_length: int,
+    dtype: str = "float32",
+    state_dim: int = 8,
+    action_dim: int = 7,
+) -> PI05Config:
+    if n_cameras > len(CAMERA_KEYS):
+        raise ValueError(f"at most {len(CAMERA_KEYS)} cameras")
+    input_features = {
+        k: PolicyFeature(type=FeatureType.VISUAL, shape=(3, image_size, image_size)) for k in CAMERA_KEYS[:n_cameras]
+    }
+    input_features["observation.state"] = PolicyFeature(type=FeatureType.STATE, shape=(state_dim,))
+    output_features = {"action": PolicyFeature(type=FeatureType.ACTION, shape=(action_dim,))}
+    return PI05Config(
+        input_features=input_features,
+        output_features=output_features,
+        chunk_size=chunk_size,
+        n_action_steps=chunk_size,
+        max_action_dim=max_action_dim,
+        max_state_dim=max_state_dim,
+        num_inference_steps=num_inference_steps,
+        image_resolution=(image_size, image_size),
+        tokenizer_max_length=tokenizer_max_length,
+        dtype=dtype,
+        device="cpu",
+    )
+
+
+def build_policy(config: PI05Config, arch: dict) -> PI05Policy:
+    """PI05Policy (lerobot's wrapper; .model is PI05Pytorch) with the sizes of `arch`."""
+    if config.image_resolution[0] != arch["vision"]["image_size"]:
+        raise ValueError("config.image_resolution must equal architecture.vision.image_size")
+    with patched_sizes(arch):
+        policy = PI05Policy(config)
+    check_built_sizes(policy.model, arch)
+    policy.eval()
+    return policy
+
+
+def config_to_json(config: PI05Config, arch: dict) -> dict:
+    """lerobot's own config.json serialisation + our "architecture" key."""
+    d = draccus.encode(config, PreTrainedConfig)
+    d = json.loads(json.dumps(d))
+    d["architecture"] = arch
+    return d
+
+
+def read_checkpoint_config(checkpoint_dir: str | Path) -> tuple[PI05Config, dict]:
+    with open(Path(checkpoint_dir) / "config.json") as f:
+        d = json.load(f)
+    arch = d.pop("architecture", None) or FULL_ARCHITECTURE
+    policy_type = d.pop("type")
+    config_cls = PreTrainedConfig.get_choice_class(policy_type)
+    with tempfile.NamedTemporaryFile("w", delete=False, suffix=".json") as f:
+        json.dump(d, f)
+        tmp = f.name
+    try:
+        with draccus.config_type("json"):
+            config = draccus.parse(config_cls, tmp, args=[])
+    finally:
+        os.unlink(tmp)
+    return config, arch
+
+
+def load_reference_model(checkpoint_dir: str | Path, dtype: str | None = None) -> "modeling_pi05.PI05Pytorch":
+    """Load a checkpoint dir (config.json incl. "architecture" + model.safetensors) into PI05Pytorch.
+
+    dtype: None -> config.json's dtype; "float32" or "bfloat16" -> lerobot's precision setting
+    (bfloat16 keeps vision tower / projector / norms in f32, as lerobot does).
+    Accepts tensor names with or without the leading "model." (openpi naming), like
+    PI05Policy.from_pretrained, but fails loudly on missing / unexpected keys.
+    """
+    from safetensors.torch import load_file
+
+    config, arch = read_checkpoint_config(checkpoint_dir)
+    if dtype is not None:
+        config.dtype = dtype
+    config.device = "cpu"
+    policy = build_policy(config, arch)
+    sd = load_file(str(Path(checkpoint_dir) / "model.safetensors"))
+    sd = policy._fix_pytorch_state_dict_keys(sd, policy.config)  # noqa: SLF001 (lerobot's key fix-ups)
+    sd = {k if k.startswith("model.") else f"model.{k}": v for k, v in sd.items()}
+    missing, unexpected = policy.load_state_dict(sd, strict=False)
+    # Tied/shared names that lerobot's saver drops (safetensors.save_model dedups shared storage).
+    tied_ok = {k for k in missing if _shares_storage_with_loaded(policy, k, sd)}
+    missing = [k for k in missing if k not in tied_ok]
+    if missing or unexpected:
+        raise RuntimeError(f"checkpoint mismatch: missing={missing[:10]} unexpected={unexpected[:10]}")
+    policy.eval()
+    return policy.model
+
+
+def _shares_storage_with_loaded(policy, name, sd) -> bool:
+    sdm = policy.state_dict(keep_vars=True)
+    t = sdm[name]
+    for k in sd:
+        if k in sdm and k != name and sdm[k].data_ptr() == t.data_ptr():
+            return True
+    return False
+
+
+_ST_DTYPES = {torch.float32: "F32", torch.bfloat16: "BF16", torch.float16: "F16", torch.int64: "I64", torch.uint8: "U8"}
+
+
+def save_safetensors_streaming(path: str | Path, tensors: list[tuple[str, torch.Tensor]], dtype: torch.dtype | None):
+    """Write a safetensors file one tensor at a time (no full in-memory copy).
+
+    dtype: cast each tensor to this dtype while writing (None: keep).
+    Layout matches the safetensors spec (8-byte LE header length, JSON header padded with
+    spaces to 8 bytes, tensors in header order).
+    """
+    header = {}
+    offset = 0
+    items = []
+    for name, t in tensors:
+        dt = dtype or t.dtype
+        nbytes = t.numel() * torch.empty((), dtype=dt).element_size()
+        header[name] = {"dtype": _ST_DTYPES[dt], "shape": list(t.shape), "data_offsets": [offset, offset + nbytes]}
+        offset += nbytes
+        items.append((name, t, dt))
+    hb = json.dumps(header, separators=(",", ":")).encode()
+    hb += b" " * ((8 - len(hb) % 8) % 8)
+    with open(path, "wb") as f:
+        f.write(struct.pack("<Q", len(hb)))
+        f.write(hb)
+        for name, t, dt in items:
+            c = t.detach().to(dt).contiguous().cpu()
+            if dt == torch.bfloat16:
+                c = c.view(torch.int16)
+            f.write(c.numpy().tobytes())
+            del c
