@@ -1,0 +1,28 @@
+//! openpi-compatible websocket policy server for the Rust π0.5 engine.
+//!
+//! Existing openpi clients (`openpi_client.websocket_client_policy.WebsocketClientPolicy`)
+//! connect unchanged. No async runtime: std threads + sync `tungstenite`.
+//!
+//! ```no_run
+//! use vla_server::{serve, FakePolicy, ServeConfig, ShutdownHandle};
+//! let shutdown = ShutdownHandle::new();
+//! shutdown.install_signal_handler()?;
+//! serve(FakePolicy::default(), ServeConfig::new("0.0.0.0", 8000), shutdown)?;
+//! # Ok::<(), vla_server::ServeError>(())
+//! ```
+
+pub mod codec;
+pub mod fake;
+mod health;
+pub mod observation;
+pub mod protocol;
+mod server;
+
+pub use codec::{DType, NdArray, Value};
+pub use fake::FakePolicy;
+pub use observation::{Image, ImageLayout, Observation, ObservationError};
+pub use protocol::{close_code, InputFeature, Metadata, PolicyError, PolicyReply, ServedPolicy};
+pub use server::{
+    serve, ServeConfig, ServeError, ServeStats, Server, ShutdownHandle, DEFAULT_MAX_CONNECTIONS,
+    DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_PORT,
+};
