@@ -253,6 +253,7 @@ def main(argv=None):
     ap.add_argument("--capture-steps", default="all", help="'all', 'none' or comma list of step indices")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
     ap.add_argument("--skip-capture-check", action="store_true", help="skip the run-without-capture check")
+    ap.add_argument("--low-mem", action="store_true", help="build under bf16 default dtype (auto for --preset full)")
     ap.add_argument("--skip-reload-check", action="store_true", help="skip reload + rerun check")
     args = ap.parse_args(argv)
 
@@ -276,7 +277,8 @@ def main(argv=None):
         dtype="float32",
     )
     print(f"[{time.time() - t0:6.1f}s] building PI05Policy {json.dumps(arch)}", flush=True)
-    policy = build_policy(config, arch)
+    low_mem = args.low_mem or args.preset == "full"
+    policy = build_policy(config, arch, low_mem=low_mem)
     model = policy.model
     stats = randomize_(model, args.seed, args.qk_gain, round_bf16=(args.dtype == "bf16"))
     n_params = sum(p.numel() for p in model.parameters())
@@ -369,7 +371,7 @@ def main(argv=None):
     reload_ok = None
     if not args.skip_reload_check:
         del policy, model, cap
-        re_model = load_reference_model(ckpt, dtype="float32")
+        re_model = load_reference_model(ckpt, dtype="float32", low_mem=low_mem)
         again = run_sample(re_model, images, img_masks, tokens, token_mask, noise, args.steps)
         reload_ok = bool(torch.equal(again, actions))
         assert reload_ok, f"reloaded model differs: max abs {float((again - actions).abs().max())}"

@@ -199,12 +199,39 @@ def make_pi05_config(
     )
 
 
-def build_policy(config: PI05Config, arch: dict) -> PI05Policy:
-    """PI05Policy (lerobot's wrapper; .model is PI05Pytorch) with the sizes of `arch`."""
+def build_policy(config: PI05Config, arch: dict, low_mem: bool = False) -> PI05Policy:
+    """PI05Policy (lerobot's wrapper; .model is PI05Pytorch) with the sizes of `arch`.
+
+    low_mem: construct under torch default dtype bfloat16 (halves the construction peak, which
+    for full size is ~20 GB in f32 because HF builds and discards a throw-away PaliGemma/Gemma
+    first); lerobot's precision step then casts to config.dtype. Parameter *values* from
+    construction are irrelevant (callers overwrite all of them); the only float buffer whose
+    value would change is the Gemma embedding scale, which is reset to sqrt(width) in f32 and
+    the rotary inv_freq buffers are checked against an f32 recomputation.
+    """
     if config.image_resolution[0] != arch["vision"]["image_size"]:
         raise ValueError("config.image_resolution must equal architecture.vision.image_size")
-    with patched_sizes(arch):
-        policy = PI05Policy(config)
+    prev = torch.get_default_dtype()
+    if low_mem:
+        torch.set_default_dtype(torch.bfloat16)
+    try:
+        with patched_sizes(arch):
+            policy = PI05Policy(config)
+    finally:
+        torch.set_default_dtype(prev)
+    if low_mem:
+        # PI05Pytorch's own heads (action_in/out_proj, time_mlp_*) are created after lerobot's
+        # precision cast, i.e. in the default dtype (f32 normally, in lerobot's bf16 mode too).
+        for name, mod in policy.model.named_children():
+            if name != "paligemma_with_expert":
+                mod.to(torch.float32)
+        pwe = policy.model.paligemma_with_expert
+        emb = pwe.paligemma.model.language_model.embed_tokens
+        emb.embed_scale = torch.tensor(emb.scalar_embed_scale, dtype=torch.float32)
+        hd = arch["vlm"]["head_dim"]
+        ref_inv = 1.0 / (10000.0 ** (torch.arange(0, hd, 2, dtype=torch.int64).to(torch.float32) / hd))
+        for rot in (pwe.paligemma.model.language_model.rotary_emb, pwe.gemma_expert.model.rotary_emb):
+            assert rot.inv_freq.dtype == torch.float32 and torch.equal(rot.inv_freq, ref_inv), "rotary buffer"
     check_built_sizes(policy.model, arch)
     policy.eval()
     return policy
@@ -235,41 +262,57 @@ def read_checkpoint_config(checkpoint_dir: str | Path) -> tuple[PI05Config, dict
     return config, arch
 
 
-def load_reference_model(checkpoint_dir: str | Path, dtype: str | None = None) -> "modeling_pi05.PI05Pytorch":
+class _Name:
+    """Stand-in tensor so lerobot's key fix-up logic can be applied to names only."""
+
+    def __init__(self, key):
+        self.key = key
+
+    def clone(self):
+        return self
+
+
+def load_reference_model(
+    checkpoint_dir: str | Path, dtype: str | None = None, low_mem: bool | None = None
+) -> "modeling_pi05.PI05Pytorch":
     """Load a checkpoint dir (config.json incl. "architecture" + model.safetensors) into PI05Pytorch.
 
     dtype: None -> config.json's dtype; "float32" or "bfloat16" -> lerobot's precision setting
     (bfloat16 keeps vision tower / projector / norms in f32, as lerobot does).
-    Accepts tensor names with or without the leading "model." (openpi naming), like
-    PI05Policy.from_pretrained, but fails loudly on missing / unexpected keys.
+    Key handling = PI05Policy.from_pretrained (lerobot's _fix_pytorch_state_dict_keys, then add the
+    "model." prefix where missing, so openpi naming works too), but tensors are streamed one by
+    one into the parameters (no second copy of the model in memory) and any missing /
+    unexpected key is an error.
     """
-    from safetensors.torch import load_file
+    from safetensors import safe_open
 
     config, arch = read_checkpoint_config(checkpoint_dir)
     if dtype is not None:
         config.dtype = dtype
     config.device = "cpu"
-    policy = build_policy(config, arch)
-    sd = load_file(str(Path(checkpoint_dir) / "model.safetensors"))
-    sd = policy._fix_pytorch_state_dict_keys(sd, policy.config)  # noqa: SLF001 (lerobot's key fix-ups)
-    sd = {k if k.startswith("model.") else f"model.{k}": v for k, v in sd.items()}
-    missing, unexpected = policy.load_state_dict(sd, strict=False)
-    # Tied/shared names that lerobot's saver drops (safetensors.save_model dedups shared storage).
-    tied_ok = {k for k in missing if _shares_storage_with_loaded(policy, k, sd)}
-    missing = [k for k in missing if k not in tied_ok]
-    if missing or unexpected:
-        raise RuntimeError(f"checkpoint mismatch: missing={missing[:10]} unexpected={unexpected[:10]}")
+    if low_mem is None:
+        low_mem = arch["vlm"]["vocab_size"] * arch["vlm"]["width"] > 50_000_000
+    policy = build_policy(config, arch, low_mem=low_mem)
+    path = str(Path(checkpoint_dir) / "model.safetensors")
+    with safe_open(path, framework="pt") as f:
+        names = {k: _Name(k) for k in f.keys()}
+        fixed = policy._fix_pytorch_state_dict_keys(names, policy.config)  # noqa: SLF001
+        fixed = {k if k.startswith("model.") else f"model.{k}": v for k, v in fixed.items()}
+        targets = policy.state_dict(keep_vars=True)
+        unexpected = sorted(set(fixed) - set(targets))
+        missing = sorted(set(targets) - set(fixed))
+        if missing or unexpected:
+            raise RuntimeError(f"checkpoint mismatch: missing={missing[:10]} unexpected={unexpected[:10]}")
+        with torch.no_grad():
+            for k, src in fixed.items():
+                t = f.get_tensor(src.key)
+                dst = targets[k]
+                if tuple(t.shape) != tuple(dst.shape):
+                    raise RuntimeError(f"shape mismatch for {k}: file {tuple(t.shape)} model {tuple(dst.shape)}")
+                dst.copy_(t)
+                del t
     policy.eval()
     return policy.model
-
-
-def _shares_storage_with_loaded(policy, name, sd) -> bool:
-    sdm = policy.state_dict(keep_vars=True)
-    t = sdm[name]
-    for k in sd:
-        if k in sdm and k != name and sdm[k].data_ptr() == t.data_ptr():
-            return True
-    return False
 
 
 _ST_DTYPES = {torch.float32: "F32", torch.bfloat16: "BF16", torch.float16: "F16", torch.int64: "I64", torch.uint8: "U8"}
