@@ -1,0 +1,137 @@
+//! Task text + normalised state -> π0.5 token ids.
+//!
+//! π0.5 feeds the state to the model as text: each normalised value is put in
+//! one of 256 bins and written as an integer. Format, cleaning and binning
+//! follow lerobot 0.6.1 `Pi05PrepareStateTokenizerProcessorStep` (itself a copy
+//! of openpi `PaligemmaTokenizer.tokenize`); tokenization follows lerobot's
+//! `TokenizerProcessorStep`: HF tokenizer with special tokens (BOS from the
+//! post-processor), right-truncated and right-padded to `max_len`.
+
+use std::path::Path;
+
+use tokenizers::{PaddingDirection, PaddingParams, PaddingStrategy, Tokenizer, TruncationParams};
+
+use crate::error::{PreprocessError, Result, Warning};
+
+/// Bin index per value: numpy `digitize(x, linspace(-1, 1, 257)[:-1]) - 1`.
+///
+/// The 256 bin edges are -1 + i/128, all exact in binary, and numpy compares
+/// the float32 state against float64 edges, so counting edges <= x in f64 is
+/// exact. Below -1 gives -1 and >= 1 - 1/128 gives 255, as numpy does.
+pub fn discretize_state(normalized_state: &[f32]) -> Vec<i32> {
+    normalized_state
+        .iter()
+        .map(|&x| {
+            let x = x as f64;
+            let count = (0..256).filter(|&i| -1.0 + i as f64 / 128.0 <= x).count();
+            count as i32 - 1
+        })
+        .collect()
+}
+
+/// Python `str.isspace()`: Unicode White_Space plus the ASCII separators
+/// U+001C..U+001F, which Rust's `char::is_whitespace` leaves out.
+fn py_isspace(c: char) -> bool {
+    c.is_whitespace() || ('\u{1c}'..='\u{1f}').contains(&c)
+}
+
+fn check_state(state: &[f32]) -> Result<()> {
+    if let Some((index, &value)) = state.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(PreprocessError::NonFiniteState { index, value });
+    }
+    Ok(())
+}
+
+/// `f"Task: {cleaned_text}, State: {state_str};\nAction: "` with
+/// `cleaned_text = task.strip().replace("_", " ").replace("\n", " ")`
+/// (no lowercasing; strip happens before the replacements).
+pub fn format_prompt(task: &str, normalized_state: &[f32]) -> Result<String> {
+    check_state(normalized_state)?;
+    let cleaned = task.trim_matches(py_isspace).replace(['_', '\n'], " ");
+    if cleaned.is_empty() {
+        // The reference would happily send "Task: , State: …"; for a policy
+        // that is never what the operator meant, so refuse it.
+        return Err(PreprocessError::EmptyPrompt);
+    }
+    let bins: Vec<String> = discretize_state(normalized_state).iter().map(|b| b.to_string()).collect();
+    Ok(format!("Task: {cleaned}, State: {};\nAction: ", bins.join(" ")))
+}
+
+/// Model-ready prompt tokens, always exactly `max_len` long.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Tokenized {
+    pub tokens: Vec<i64>,
+    /// true for real tokens, false for padding.
+    pub mask: Vec<bool>,
+    /// The prompt did not fit and its tail was cut off.
+    pub truncated: bool,
+}
+
+impl Tokenized {
+    /// The message to show when the prompt was truncated.
+    pub fn warning(&self, max_len: usize) -> Option<Warning> {
+        self.truncated.then(|| {
+            Warning(format!(
+                "prompt + state is longer than tokenizer_max_length={max_len} tokens and was truncated; \
+                 shorten the task text"
+            ))
+        })
+    }
+}
+
+pub struct PromptTokenizer {
+    tokenizer: Tokenizer,
+    max_len: usize,
+}
+
+impl PromptTokenizer {
+    /// Load a HF `tokenizer.json` and fix truncation/padding to `max_len`.
+    ///
+    /// Truncation and padding are delegated to the tokenizers library itself
+    /// (the same code transformers drives), so special tokens added by the
+    /// post-processor are accounted for exactly as in the reference.
+    /// Pad id: `<pad>` if the vocab has it, else 0 (openpi pads with 0; Gemma's `<pad>` is 0).
+    pub fn from_file(path: impl AsRef<Path>, max_len: usize) -> Result<Self> {
+        let path = path.as_ref();
+        let err = |reason: String| PreprocessError::Tokenizer { path: path.to_path_buf(), reason };
+        if max_len == 0 {
+            return Err(err("tokenizer_max_length must be > 0".into()));
+        }
+        let mut tokenizer = Tokenizer::from_file(path).map_err(|e| err(e.to_string()))?;
+        let (pad_id, pad_token) = match tokenizer.token_to_id("<pad>") {
+            Some(id) => (id, "<pad>".to_string()),
+            None => (0, tokenizer.id_to_token(0).unwrap_or_default()),
+        };
+        tokenizer
+            .with_truncation(Some(TruncationParams { max_length: max_len, ..Default::default() }))
+            .map_err(|e| err(e.to_string()))?;
+        tokenizer.with_padding(Some(PaddingParams {
+            strategy: PaddingStrategy::Fixed(max_len),
+            direction: PaddingDirection::Right,
+            pad_id,
+            pad_token,
+            ..Default::default()
+        }));
+        Ok(Self { tokenizer, max_len })
+    }
+
+    pub fn max_len(&self) -> usize {
+        self.max_len
+    }
+
+    /// Build the π0.5 prompt from `task` and the *normalised* state, then tokenize.
+    pub fn encode(&self, task: &str, normalized_state: &[f32]) -> Result<Tokenized> {
+        let prompt = format_prompt(task, normalized_state)?;
+        self.encode_raw(&prompt)
+    }
+
+    /// Tokenize an already formatted prompt (BOS added, padded/truncated).
+    pub fn encode_raw(&self, prompt: &str) -> Result<Tokenized> {
+        let enc = self.tokenizer.encode(prompt, true).map_err(|e| PreprocessError::Encode(e.to_string()))?;
+        Ok(Tokenized {
+            tokens: enc.get_ids().iter().map(|&i| i as i64).collect(),
+            mask: enc.get_attention_mask().iter().map(|&m| m != 0).collect(),
+            truncated: !enc.get_overflowing().is_empty(),
+        })
+    }
+}
