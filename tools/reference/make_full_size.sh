@@ -3,7 +3,8 @@
 # with lerobot reference outputs, written to weights/full_random/ (gitignored):
 #   weights/full_random/checkpoint/{config.json,model.safetensors}   (bf16, ~7.3 GB)
 #   weights/full_random/reference.safetensors                        (attention of step 2 only)
-# Needs ~16 GB RAM (model is built under bf16 default dtype, then cast to f32 by lerobot) and
+# Needs ~18 GB RAM (4.14 B params incl. both unused lm_heads = 16.6 GB in f32; built under bf16
+# default dtype without HF weight init, then cast to f32 by lerobot) and
 # several minutes on 2 CPU cores. Extra args are passed through, e.g. --capture-steps none.
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/../.." && pwd)"

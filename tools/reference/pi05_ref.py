@@ -202,7 +202,8 @@ def make_pi05_config(
 def build_policy(config: PI05Config, arch: dict, low_mem: bool = False) -> PI05Policy:
     """PI05Policy (lerobot's wrapper; .model is PI05Pytorch) with the sizes of `arch`.
 
-    low_mem: construct under torch default dtype bfloat16 (halves the construction peak, which
+    low_mem: skip torch/HF weight initialisation (minutes at full size) and construct under
+    torch default dtype bfloat16 (halves the construction peak, which
     for full size is ~20 GB in f32 because HF builds and discards a throw-away PaliGemma/Gemma
     first); lerobot's precision step then casts to config.dtype. Parameter *values* from
     construction are irrelevant (callers overwrite all of them); the only float buffer whose
@@ -215,7 +216,7 @@ def build_policy(config: PI05Config, arch: dict, low_mem: bool = False) -> PI05P
     if low_mem:
         torch.set_default_dtype(torch.bfloat16)
     try:
-        with patched_sizes(arch):
+        with patched_sizes(arch), (_no_init_weights() if low_mem else contextlib.nullcontext()):
             policy = PI05Policy(config)
     finally:
         torch.set_default_dtype(prev)
@@ -235,6 +236,14 @@ def build_policy(config: PI05Config, arch: dict, low_mem: bool = False) -> PI05P
     check_built_sizes(policy.model, arch)
     policy.eval()
     return policy
+
+
+def _no_init_weights():
+    """transformers' no_init_weights: skip torch/HF weight init (callers overwrite every parameter;
+    buffers are computed in __init__, not by the init functions)."""
+    from transformers.initialization import no_init_weights
+
+    return no_init_weights()
 
 
 def config_to_json(config: PI05Config, arch: dict) -> dict:
