@@ -1,0 +1,235 @@
+//! A π0.5 checkpoint directory: `config.json` plus `model.safetensors`, or shards listed in
+//! `model.safetensors.index.json`. Files are memory-mapped; tensors are checked for name,
+//! shape and dtype as the model asks for them, and every failure names the file and tensor.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use candle_core::{DType, Device, Shape, Tensor};
+use candle_nn::var_builder::{SimpleBackend, VarBuilder};
+use memmap2::Mmap;
+use safetensors::{Dtype, SafeTensors};
+
+use crate::config::ModelConfig;
+use crate::error::CheckpointError;
+
+/// Where a tensor lives inside one of the mapped files.
+#[derive(Debug, Clone)]
+struct TensorEntry {
+    file: usize,
+    dtype: Dtype,
+    shape: Vec<usize>,
+    range: std::ops::Range<usize>,
+}
+
+#[derive(Debug)]
+struct MappedFile {
+    path: PathBuf,
+    mmap: Mmap,
+}
+
+/// The names lerobot writes start with `model.`; openpi's PyTorch conversion drops it.
+const LEROBOT_PREFIX: &str = "model.";
+const POLICY_ROOT: &str = "paligemma_with_expert.";
+
+#[derive(Debug)]
+pub struct Checkpoint {
+    dir: PathBuf,
+    config: ModelConfig,
+    files: Vec<MappedFile>,
+    tensors: HashMap<String, TensorEntry>,
+    /// Prefix to put in front of the engine's names to find them in the files.
+    name_prefix: &'static str,
+    /// The file to blame for a missing tensor: the single weights file or the shard index.
+    weights_path: PathBuf,
+}
+
+impl Checkpoint {
+    pub fn open(dir: &Path) -> Result<Self, CheckpointError> {
+        if !dir.is_dir() {
+            return Err(CheckpointError::Io {
+                path: dir.to_path_buf(),
+                source: std::io::Error::new(std::io::ErrorKind::NotFound, "checkpoint directory not found"),
+            });
+        }
+        let config = ModelConfig::from_file(&dir.join("config.json"))?;
+        let (weights_path, shard_paths) = weight_files(dir)?;
+        let mut files = Vec::with_capacity(shard_paths.len());
+        let mut tensors = HashMap::new();
+        for path in shard_paths {
+            let index = files.len();
+            let file = map_file(&path)?;
+            let st = SafeTensors::deserialize(&file.mmap).map_err(|e| CheckpointError::NotSafetensors {
+                path: path.clone(),
+                reason: e.to_string(),
+            })?;
+            let base = file.mmap.as_ptr() as usize;
+            for (name, view) in st.tensors() {
+                let start = view.data().as_ptr() as usize - base;
+                tensors.insert(
+                    name,
+                    TensorEntry {
+                        file: index,
+                        dtype: view.dtype(),
+                        shape: view.shape().to_vec(),
+                        range: start..start + view.data().len(),
+                    },
+                );
+            }
+            files.push(file);
+        }
+        let name_prefix = if tensors.keys().any(|k| k.starts_with("model.paligemma_with_expert.")) {
+            LEROBOT_PREFIX
+        } else if tensors.keys().any(|k| k.starts_with(POLICY_ROOT)) {
+            ""
+        } else {
+            return Err(CheckpointError::NotPi05 { path: weights_path });
+        };
+        Ok(Self { dir: dir.to_path_buf(), config, files, tensors, name_prefix, weights_path })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// Total bytes of the tensor data in the mapped files.
+    pub fn weight_bytes(&self) -> usize {
+        self.tensors.values().map(|t| t.range.len()).sum()
+    }
+
+    /// A `VarBuilder` over the checkpoint that converts tensors to `dtype` on `device`.
+    /// Errors raised through it are kept, typed, in the returned [`LoadErrors`].
+    pub fn var_builder(self: &Arc<Self>, dtype: DType, device: &Device) -> (VarBuilder<'static>, LoadErrors) {
+        let errors = LoadErrors::default();
+        let backend = Backend { checkpoint: Arc::clone(self), errors: errors.clone() };
+        (VarBuilder::from_backend(Box::new(backend), dtype, device.clone()), errors)
+    }
+
+    fn load(&self, name: &str, expected: &Shape, dtype: DType, device: &Device) -> Result<Tensor, CheckpointError> {
+        let full = format!("{}{}", self.name_prefix, name);
+        let entry = self.tensors.get(&full).ok_or_else(|| CheckpointError::MissingTensor {
+            path: self.weights_path.clone(),
+            tensor: full.clone(),
+        })?;
+        let file = &self.files[entry.file];
+        let source_dtype = match entry.dtype {
+            Dtype::F32 => DType::F32,
+            Dtype::BF16 => DType::BF16,
+            Dtype::F16 => DType::F16,
+            other => {
+                return Err(CheckpointError::WrongDtype {
+                    path: file.path.clone(),
+                    tensor: full,
+                    dtype: format!("{other:?}"),
+                })
+            }
+        };
+        if entry.shape != expected.dims() {
+            return Err(CheckpointError::WrongShape {
+                path: file.path.clone(),
+                tensor: full,
+                expected: expected.dims().to_vec(),
+                actual: entry.shape.clone(),
+            });
+        }
+        let bytes = &file.mmap[entry.range.clone()];
+        let tensor = Tensor::from_raw_buffer(bytes, source_dtype, &entry.shape, device)
+            .and_then(|t| t.to_dtype(dtype))
+            .map_err(|e| CheckpointError::NotSafetensors { path: file.path.clone(), reason: format!("tensor `{full}`: {e}") })?;
+        Ok(tensor)
+    }
+}
+
+fn map_file(path: &Path) -> Result<MappedFile, CheckpointError> {
+    let io = |source| CheckpointError::Io { path: path.to_path_buf(), source };
+    let file = std::fs::File::open(path).map_err(io)?;
+    // SAFETY: the map is read-only and the engine never writes checkpoint files; a file
+    // truncated underneath a running process is the same hazard every mmap-based loader has.
+    let mmap = unsafe { Mmap::map(&file) }.map_err(io)?;
+    Ok(MappedFile { path: path.to_path_buf(), mmap })
+}
+
+/// The file that names the weights (for errors) and the files that hold them.
+fn weight_files(dir: &Path) -> Result<(PathBuf, Vec<PathBuf>), CheckpointError> {
+    let single = dir.join("model.safetensors");
+    if single.is_file() {
+        return Ok((single.clone(), vec![single]));
+    }
+    let index = dir.join("model.safetensors.index.json");
+    if !index.is_file() {
+        return Err(CheckpointError::NoWeights { dir: dir.to_path_buf() });
+    }
+    let bad = |reason: String| CheckpointError::BadConfig { path: index.clone(), reason };
+    let text = std::fs::read_to_string(&index).map_err(|source| CheckpointError::Io { path: index.clone(), source })?;
+    let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    let map = json
+        .get("weight_map")
+        .and_then(|m| m.as_object())
+        .ok_or_else(|| bad("no `weight_map` object".into()))?;
+    let mut shards: Vec<PathBuf> = Vec::new();
+    for (tensor, file) in map {
+        let file = file.as_str().ok_or_else(|| bad(format!("weight_map entry `{tensor}` is not a file name")))?;
+        if file.contains('/') || file.contains('\\') || file == ".." {
+            return Err(bad(format!("weight_map entry `{tensor}` points outside the checkpoint: `{file}`")));
+        }
+        let path = dir.join(file);
+        if !shards.contains(&path) {
+            shards.push(path);
+        }
+    }
+    shards.sort();
+    Ok((index, shards))
+}
+
+/// The first checkpoint error raised while building the model, kept typed: candle's
+/// `VarBuilder` only carries its own error type through the constructors.
+#[derive(Debug, Clone, Default)]
+pub struct LoadErrors(Arc<Mutex<Option<CheckpointError>>>);
+
+impl LoadErrors {
+    fn record(&self, error: CheckpointError) -> candle_core::Error {
+        let message = error.to_string();
+        if let Ok(mut slot) = self.0.lock() {
+            slot.get_or_insert(error);
+        }
+        candle_core::Error::Msg(message)
+    }
+
+    pub fn take(&self) -> Option<CheckpointError> {
+        self.0.lock().ok().and_then(|mut slot| slot.take())
+    }
+}
+
+struct Backend {
+    checkpoint: Arc<Checkpoint>,
+    errors: LoadErrors,
+}
+
+impl SimpleBackend for Backend {
+    fn get(&self, s: Shape, name: &str, _: candle_nn::Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+        self.checkpoint.load(name, &s, dtype, dev).map_err(|e| self.errors.record(e))
+    }
+
+    fn get_unchecked(&self, name: &str, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+        let full = format!("{}{}", self.checkpoint.name_prefix, name);
+        let shape = match self.checkpoint.tensors.get(&full) {
+            Some(entry) => Shape::from_dims(&entry.shape),
+            None => {
+                return Err(self.errors.record(CheckpointError::MissingTensor {
+                    path: self.checkpoint.weights_path.clone(),
+                    tensor: full,
+                }))
+            }
+        };
+        self.get(shape, name, candle_nn::Init::Const(0.), dtype, dev)
+    }
+
+    fn contains_tensor(&self, name: &str) -> bool {
+        self.checkpoint.tensors.contains_key(&format!("{}{}", self.checkpoint.name_prefix, name))
+    }
+}

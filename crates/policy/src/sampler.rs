@@ -1,0 +1,138 @@
+//! Flow-matching sampling: Euler from t = 1 (noise) to t = 0 (actions) with the action expert
+//! reading the prefix cache at every step.
+
+use candle_core::{DType, Module, Tensor};
+use vla_backbone::NoObserver;
+
+use crate::capture::{scatter_step, AttentionCapture, Intervention, StepObserver, StepSelection};
+use crate::error::{PolicyError, Result};
+use crate::model::Pi05;
+use crate::prefix::{PrefixCache, PrefixInputs};
+
+#[derive(Debug, Clone, Default)]
+pub struct SampleOptions {
+    /// Denoising steps; `None` takes the checkpoint's `num_inference_steps`.
+    pub num_steps: Option<usize>,
+    pub capture: StepSelection,
+    pub intervention: Option<Intervention>,
+}
+
+#[derive(Debug, Clone)]
+pub struct Sample {
+    /// (B, chunk, max_action_dim), in the model's normalised action space.
+    pub actions: Tensor,
+    pub attention: Option<AttentionCapture>,
+}
+
+/// `torch.linspace(0, 1, n)` in f64, reproduced point for point: the second half is counted
+/// back from the end, which changes the last bits of the time embedding.
+fn linspace_unit(n: usize) -> Vec<f64> {
+    if n == 1 {
+        return vec![0.0];
+    }
+    let step = 1.0 / (n - 1) as f64;
+    let half = n / 2;
+    (0..n)
+        .map(|i| if i < half { step * i as f64 } else { 1.0 - step * (n - 1 - i) as f64 })
+        .collect()
+}
+
+impl Pi05 {
+    /// Sine-cosine embedding of the flow time, computed in f64 and rounded to f32 as the
+    /// reference does, followed by the time MLP: silu(out(silu(in(emb)))). Returns (1, width).
+    fn time_condition(&self, t: f32) -> Result<Tensor> {
+        let width = self.cfg.expert.width;
+        let (min_p, max_p) = (self.cfg.min_period, self.cfg.max_period);
+        let angles: Vec<f64> = linspace_unit(width / 2)
+            .into_iter()
+            .map(|f| {
+                let period = min_p * (max_p / min_p).powf(f);
+                (1.0 / period * 2.0 * std::f64::consts::PI) * t as f64
+            })
+            .collect();
+        let embedding: Vec<f32> = angles
+            .iter()
+            .map(|a| a.sin() as f32)
+            .chain(angles.iter().map(|a| a.cos() as f32))
+            .collect();
+        let embedding = Tensor::from_vec(embedding, (1, width), &self.device)?;
+        let hidden = candle_nn::ops::silu(&self.time_mlp_in.forward(&embedding)?)?;
+        Ok(candle_nn::ops::silu(&self.time_mlp_out.forward(&hidden)?)?)
+    }
+
+    /// One velocity evaluation v(x_t, t) for a batch of noisy chunks (B, chunk, action_dim).
+    pub fn velocity(
+        &self,
+        prefix: &PrefixCache,
+        x_t: &Tensor,
+        t: f32,
+        observer: &mut dyn vla_backbone::AttentionObserver,
+    ) -> Result<Tensor> {
+        let chunk = x_t.dims()[1];
+        let cond = self.time_condition(t)?;
+        let tokens = self.action_in_proj.forward(x_t)?;
+        let offset = prefix.len() as i64;
+        let positions: Vec<i64> = (0..chunk as i64).map(|i| offset + i).collect();
+        let rope = self.expert_rope.table(&positions, &self.device)?;
+        let hidden = self.expert.forward_with_cache(&tokens, Some(&cond), &rope, &prefix.kv, observer)?;
+        Ok(self.action_out_proj.forward(&hidden)?)
+    }
+
+    /// Integrates the flow from `noise` (B, chunk, max_action_dim) to actions, reusing the
+    /// prefix cache at every step; B > 1 draws several chunks from one prefix pass.
+    pub fn sample(&self, prefix: &PrefixCache, noise: &Tensor, options: &SampleOptions) -> Result<Sample> {
+        let expected = [self.cfg.chunk_size, self.cfg.max_action_dim];
+        if noise.rank() != 3 || noise.dims()[1..] != expected {
+            return Err(PolicyError::Input(format!(
+                "noise has shape {:?}, expected [B, {}, {}]",
+                noise.dims(),
+                expected[0],
+                expected[1]
+            )));
+        }
+        let steps = options.num_steps.unwrap_or(self.cfg.num_inference_steps);
+        if steps == 0 {
+            return Err(PolicyError::Input("the number of denoising steps must be positive".into()));
+        }
+        let dt = -1.0 / steps as f64;
+        let mut x_t = noise.to_dtype(DType::F32)?;
+        let mut captured_steps = Vec::new();
+        let mut weights = Vec::new();
+        for step in 0..steps {
+            let t = (1.0 + step as f64 * dt) as f32;
+            let capture = options.capture.contains(step);
+            let v_t = if capture || options.intervention.is_some() {
+                let mut observer = StepObserver {
+                    intervention: options.intervention,
+                    language: &prefix.layout.language,
+                    recorded: capture.then(Vec::new),
+                };
+                let v_t = self.velocity(prefix, &x_t, t, &mut observer)?;
+                if let Some(recorded) = observer.recorded {
+                    scatter_step(&recorded, &prefix.layout, &mut weights)?;
+                    captured_steps.push(step);
+                }
+                v_t
+            } else {
+                self.velocity(prefix, &x_t, t, &mut NoObserver)?
+            };
+            x_t = (x_t + (v_t * dt)?)?;
+        }
+        let attention = (!captured_steps.is_empty()).then(|| AttentionCapture {
+            steps: captured_steps,
+            layers: self.cfg.expert.depth,
+            heads: self.cfg.expert.num_heads,
+            queries: self.cfg.chunk_size,
+            keys: prefix.layout.logical_prefix_len + self.cfg.chunk_size,
+            weights,
+            layout: prefix.layout.clone(),
+        });
+        Ok(Sample { actions: x_t, attention })
+    }
+
+    /// `sample_actions` of the reference: prefix pass, then the Euler loop.
+    pub fn sample_actions(&self, inputs: &PrefixInputs, noise: &Tensor, options: &SampleOptions) -> Result<Sample> {
+        let prefix = self.encode_prefix(inputs)?;
+        self.sample(&prefix, noise, options)
+    }
+}
