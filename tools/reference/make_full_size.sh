@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Full-size random-weight PI05 checkpoint (gemma_2b + gemma_300m + So400m SigLIP, vocab 257152)
 # with lerobot reference outputs, written to weights/full_random/ (gitignored):
-#   weights/full_random/checkpoint/{config.json,model.safetensors}   (bf16, ~7.3 GB)
+#   weights/full_random/checkpoint/{config.json,model.safetensors}   (bf16, 8.3 GB)
 #   weights/full_random/reference.safetensors                        (attention of step 2 only)
-# Needs ~18 GB RAM (4.14 B params incl. both unused lm_heads = 16.6 GB in f32; built under bf16
+# Peak RSS measured 20.9 GB, 14.6 min wall on 2 shared cores (sample_actions 33 s) (4.14 B params incl. both unused lm_heads = 16.6 GB in f32; built under bf16
 # default dtype without HF weight init, then cast to f32 by lerobot) and
 # several minutes on 2 CPU cores. Extra args are passed through, e.g. --capture-steps none.
 set -euo pipefail
