@@ -1,0 +1,278 @@
+//! `vla infer`: one chunk from raw model inputs (`--inputs`) or from camera images, a prompt
+//! and a state (`--image`, `--prompt`, `--state`), with its execution horizon.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use autohorizon::strategy::{ChunkRequest, HorizonStrategy, PredictedChunk, Strategy};
+use candle_core::{Device, Tensor};
+use vla_policy::robot::horizon_attention;
+use vla_policy::{
+    AttentionCapture, Intervention, Observation, Pi05, Precision, RawInputs, RobotPolicy, SampleOptions,
+    StepSelection,
+};
+
+use crate::output::{chunk_table, json_rows, write_safetensors};
+use crate::{model_source, npy};
+
+#[derive(clap::Args)]
+pub struct InferArgs {
+    /// Checkpoint directory (config.json + model.safetensors).
+    #[arg(long)]
+    model: String,
+    /// Raw model inputs (image0…, image_mask0…, tokens, token_mask, noise) as safetensors.
+    #[arg(long, conflicts_with_all = ["images", "prompt", "state"])]
+    inputs: Option<PathBuf>,
+    /// A camera image, `PATH` or `CAMERA=PATH`; repeat for several cameras (slot order).
+    #[arg(long = "image", value_name = "[CAMERA=]PATH")]
+    images: Vec<String>,
+    /// The instruction.
+    #[arg(long)]
+    prompt: Option<String>,
+    /// Robot state, comma-separated, in the robot's units.
+    #[arg(long, allow_hyphen_values = true)]
+    state: Option<String>,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// Write the captured attention (steps, layers, heads, chunk, keys) to this safetensors file.
+    #[arg(long, value_name = "OUT.safetensors")]
+    dump_attention: Option<PathBuf>,
+    /// Denoising steps whose attention to capture: all, none, or e.g. 0,2,9.
+    #[arg(long, default_value = "none")]
+    capture_steps: StepSelection,
+    /// autohorizon | static:E | random[:SEED] | action-trigger:T | uncertainty:T[:K]
+    #[arg(long, default_value = "autohorizon")]
+    strategy: Strategy,
+    /// Seed of the flow-matching noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Noise as .npy, (chunk, max_action_dim) or (samples, chunk, max_action_dim).
+    #[arg(long, value_name = "FILE.npy")]
+    noise: Option<PathBuf>,
+    /// tokenizer.json to use instead of the checkpoint's.
+    #[arg(long)]
+    tokenizer: Option<PathBuf>,
+    /// f32 (parity with the reference) or bf16.
+    #[arg(long, default_value = "f32")]
+    precision: Precision,
+    /// Attention intervention at every expert layer and step: mask-lang | var-l:ALPHA.
+    #[arg(long)]
+    intervention: Option<Intervention>,
+}
+
+/// What one inference produced, whichever way its inputs came.
+struct Outcome {
+    chunk: PredictedChunk,
+    capture: Option<AttentionCapture>,
+    warnings: Vec<String>,
+    timings_ms: Vec<(&'static str, f64)>,
+}
+
+pub fn run(args: InferArgs) -> Result<()> {
+    let dir = model_source::resolve(&args.model)?;
+    let mut strategy = args.strategy.clone();
+    let request = strategy.request();
+    let capture = match request.capture_step {
+        Some(step) => args.capture_steps.clone().with(step),
+        None => args.capture_steps.clone(),
+    };
+    let outcome = match &args.inputs {
+        Some(inputs) => infer_raw(&args, &dir, inputs, &request, capture)?,
+        None => infer_observation(&args, &dir, &request, capture)?,
+    };
+    let started = Instant::now();
+    let decision = strategy.decide(&outcome.chunk).context("horizon strategy")?;
+    let decision_ms = started.elapsed().as_secs_f64() * 1e3;
+
+    if let (Some(path), Some(capture)) = (&args.dump_attention, &outcome.capture) {
+        write_safetensors(path, &[("attention", capture.shape().to_vec(), &capture.weights)])?;
+    } else if let Some(path) = &args.dump_attention {
+        bail!("{}: nothing was captured (pass --capture-steps)", path.display());
+    }
+
+    let chunk = &outcome.chunk;
+    for warning in &outcome.warnings {
+        eprintln!("warning: {warning}");
+    }
+    let mut timings = outcome.timings_ms.clone();
+    timings.push(("horizon", decision_ms));
+    if args.json {
+        let mut json = serde_json::json!({
+            "actions": json_rows(&chunk.actions, chunk.action_dim),
+            "horizon": decision.horizon,
+            "strategy": strategy.to_string(),
+            "chunk_size": chunk.prediction_horizon,
+            "action_dim": chunk.action_dim,
+            "timings_ms": timings.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
+        });
+        if let Some(estimate) = &decision.estimate {
+            json["forward"] = estimate.forward.into();
+            json["backward"] = estimate.backward.into();
+        }
+        if let Some(capture) = &outcome.capture {
+            json["captured_steps"] = serde_json::json!(capture.steps);
+        }
+        println!("{json}");
+    } else {
+        print!("{}", chunk_table(&chunk.actions, chunk.action_dim, decision.horizon));
+        println!(
+            "chunk {} × {} · strategy {} · execution horizon {}",
+            chunk.prediction_horizon, chunk.action_dim, strategy, decision.horizon
+        );
+        let timing_line: Vec<String> = timings.iter().map(|(k, v)| format!("{k} {v:.1} ms")).collect();
+        println!("timings: {}", timing_line.join(" · "));
+    }
+    Ok(())
+}
+
+/// Noise for `samples` chunks: from `--noise`, else from the inputs file (first sample),
+/// with seeded draws for any sample neither provides.
+fn noise_for(args: &InferArgs, given: Option<Tensor>, samples: usize, chunk: usize, dim: usize) -> Result<Tensor> {
+    let device = Device::Cpu;
+    let given = match &args.noise {
+        Some(path) => {
+            let array = npy::read(path)?;
+            let rows = match array.shape.as_slice() {
+                [c, d] if *c == chunk && *d == dim => 1,
+                [k, c, d] if *c == chunk && *d == dim => *k,
+                shape => bail!("{}: noise has shape {shape:?}, expected ({chunk}, {dim}) or (K, {chunk}, {dim})", path.display()),
+            };
+            if let Some(i) = array.data.iter().position(|v| !v.is_finite()) {
+                bail!("{}: noise holds a non-finite value at flat index {i}", path.display());
+            }
+            Some(Tensor::from_vec(array.data, (rows, chunk, dim), &device)?)
+        }
+        None => given,
+    };
+    let seeded = vla_policy::noise::standard_normal(args.seed, (samples, chunk, dim), &device)?;
+    Ok(match given {
+        None => seeded,
+        Some(given) if given.dims()[0] >= samples => given.narrow(0, 0, samples)?,
+        Some(given) => {
+            let rows = given.dims()[0];
+            Tensor::cat(&[given, seeded.narrow(0, rows, samples - rows)?], 0)?
+        }
+    })
+}
+
+fn infer_raw(
+    args: &InferArgs,
+    dir: &Path,
+    inputs_path: &Path,
+    request: &ChunkRequest,
+    capture: StepSelection,
+) -> Result<Outcome> {
+    let device = Device::Cpu;
+    let started = Instant::now();
+    let model = Pi05::load(dir, args.precision, &device)?;
+    let load_ms = started.elapsed().as_secs_f64() * 1e3;
+    let inputs = RawInputs::load(inputs_path, &device)?;
+    let cfg = model.config();
+    let samples = request.samples.max(1);
+    let noise = noise_for(args, inputs.noise.clone(), samples, cfg.chunk_size, cfg.max_action_dim)?;
+
+    let started = Instant::now();
+    let prefix = model.encode_prefix(&inputs.prefix)?;
+    let prefix_ms = started.elapsed().as_secs_f64() * 1e3;
+    let options = SampleOptions { num_steps: None, capture, intervention: args.intervention };
+    let started = Instant::now();
+    let sample = model.sample(&prefix, &noise, &options)?;
+    let denoise_ms = started.elapsed().as_secs_f64() * 1e3;
+
+    let (batch, chunk, dim) = sample.actions.dims3()?;
+    let rows: Vec<Vec<f32>> = sample
+        .actions
+        .flatten_all()?
+        .to_vec1::<f32>()?
+        .chunks_exact(chunk * dim)
+        .map(<[f32]>::to_vec)
+        .collect();
+    let actions = if batch == 1 { rows[0].clone() } else { sample.actions.mean(0)?.flatten_all()?.to_vec1::<f32>()? };
+    let predicted = with_strategy_inputs(PredictedChunk::new(actions, chunk, dim), request, &sample.attention, rows)?;
+    Ok(Outcome {
+        chunk: predicted,
+        capture: sample.attention,
+        warnings: Vec::new(),
+        timings_ms: vec![("load", load_ms), ("prefix", prefix_ms), ("denoise", denoise_ms)],
+    })
+}
+
+fn infer_observation(args: &InferArgs, dir: &Path, request: &ChunkRequest, capture: StepSelection) -> Result<Outcome> {
+    let Some(prompt) = &args.prompt else {
+        bail!("give --inputs FILE, or --prompt TEXT with --image PATH (see vla infer --help)");
+    };
+    let device = Device::Cpu;
+    let started = Instant::now();
+    let mut policy = RobotPolicy::load(dir, args.tokenizer.as_deref(), args.precision, &device)?;
+    let load_ms = started.elapsed().as_secs_f64() * 1e3;
+    policy.intervention = args.intervention;
+    policy.extra_capture = capture;
+    policy.set_seed(args.seed);
+
+    let cameras = policy.camera_names();
+    let mut images = Vec::new();
+    for (i, spec) in args.images.iter().enumerate() {
+        let (camera, path) = match spec.split_once('=') {
+            Some((name, path)) if !name.contains('/') && !name.is_empty() => (name.to_string(), path),
+            _ => match cameras.get(i) {
+                Some(name) => (name.clone(), spec.as_str()),
+                None => bail!("{spec}: image {} given but the checkpoint has {} cameras", i + 1, cameras.len()),
+            },
+        };
+        let image = vla_preprocess::load_image(path)?;
+        images.push((camera, image));
+    }
+    let state = args.state.as_deref().map(parse_state).transpose()?;
+    let observation = Observation { images, prompt: prompt.clone(), state };
+
+    let cfg = policy.model().config();
+    let samples = request.samples.max(1);
+    let noise = match &args.noise {
+        Some(_) => Some(noise_for(args, None, samples, cfg.chunk_size, cfg.max_action_dim)?),
+        None => None,
+    };
+    let started = Instant::now();
+    let chunk = policy.predict_chunk(&observation, request, noise)?;
+    let infer_ms = started.elapsed().as_secs_f64() * 1e3;
+    let p = chunk.actions.len() / chunk.action_dim.max(1);
+    let predicted = with_strategy_inputs(
+        PredictedChunk::new(chunk.actions.clone(), p, chunk.action_dim),
+        request,
+        &chunk.attention,
+        chunk.samples.clone(),
+    )?;
+    let mut warnings = policy.load_warnings().to_vec();
+    warnings.extend(chunk.warnings);
+    Ok(Outcome { chunk: predicted, capture: chunk.attention, warnings, timings_ms: vec![("load", load_ms), ("infer", infer_ms)] })
+}
+
+/// Attaches what the strategy asked for: the captured step's attention, the samples.
+fn with_strategy_inputs(
+    mut chunk: PredictedChunk,
+    request: &ChunkRequest,
+    capture: &Option<AttentionCapture>,
+    samples: Vec<Vec<f32>>,
+) -> Result<PredictedChunk> {
+    if let (Some(step), Some(capture)) = (request.capture_step, capture) {
+        chunk = chunk.with_attention(horizon_attention(capture, step)?);
+    }
+    if request.samples > 1 {
+        chunk = chunk.with_samples(samples);
+    }
+    Ok(chunk)
+}
+
+fn parse_state(text: &str) -> Result<Vec<f32>> {
+    text.split(',')
+        .enumerate()
+        .map(|(i, item)| {
+            let value: f32 = item.trim().parse().with_context(|| format!("--state value {i} `{}` is not a number", item.trim()))?;
+            if !value.is_finite() {
+                bail!("--state value {i} is {value}; the state must be finite");
+            }
+            Ok(value)
+        })
+        .collect()
+}

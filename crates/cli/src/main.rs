@@ -1,0 +1,50 @@
+//! `vla` — π0.5 inference, execution horizons, benchmarks and a policy server.
+
+mod bench;
+mod horizon;
+mod infer;
+mod model_source;
+mod npy;
+mod output;
+mod serve;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "vla", version, about = "π0.5 inference with AutoHorizon, natively in Rust")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Predict one action chunk and its execution horizon.
+    Infer(infer::InferArgs),
+    /// Execution horizon of a captured attention matrix (AutoHorizon, Alg. 1).
+    Horizon(horizon::HorizonArgs),
+    /// Serve the policy over openpi's websocket protocol.
+    Serve(serve::ServeArgs),
+    /// Measure chunk latency, capture overhead, memory and load time.
+    Bench(bench::BenchArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Infer(args) => infer::run(args),
+        Command::Horizon(args) => horizon::run(args),
+        Command::Serve(args) => serve::run(args),
+        Command::Bench(args) => bench::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            // One line: the chain of causes, outermost first.
+            eprintln!("error: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
