@@ -25,3 +25,7 @@ pub use inputs::RawInputs;
 pub use model::{Pi05, Precision};
 pub use prefix::{KeyLayout, PrefixCache, PrefixInputs};
 pub use sampler::{Sample, SampleOptions};
+pub mod noise;
+pub mod robot;
+
+pub use robot::{Observation, RobotChunk, RobotPolicy};

@@ -1,0 +1,243 @@
+//! From what a robot has — camera frames, an instruction, its joint state — to the actions it
+//! executes: the checkpoint's own preprocessing, the model, and un-normalisation, behind
+//! autohorizon's [`ChunkPolicy`] so a controller can drive it with a [`ChunkRunner`].
+//!
+//! [`ChunkRunner`]: autohorizon::runner::ChunkRunner
+
+use std::path::{Path, PathBuf};
+
+use autohorizon::attention::{Attention, CaptureShape};
+use autohorizon::runner::ChunkPolicy;
+use autohorizon::strategy::{ChunkRequest, PredictedChunk};
+use candle_core::{Device, Tensor};
+use vla_preprocess::{ImagePreprocessor, Normalizer, PromptTokenizer, RgbImage};
+
+use crate::capture::{AttentionCapture, StepSelection};
+use crate::error::{PolicyError, Result};
+use crate::model::{Pi05, Precision};
+use crate::noise::standard_normal;
+use crate::prefix::PrefixInputs;
+use crate::sampler::SampleOptions;
+use crate::Intervention;
+
+/// One observation as the robot sees it.
+#[derive(Debug, Clone, Default)]
+pub struct Observation {
+    /// Camera frames by the checkpoint's feature name (`observation.images.…`, or the
+    /// short name after the last dot); cameras not given are masked off.
+    pub images: Vec<(String, RgbImage)>,
+    pub prompt: String,
+    /// Raw (un-normalised) robot state; `None` for an empty state.
+    pub state: Option<Vec<f32>>,
+}
+
+/// A predicted chunk in the robot's units, plus what produced it.
+#[derive(Debug, Clone)]
+pub struct RobotChunk {
+    /// chunk × action_dim, un-normalised; the mean over samples when several were drawn.
+    pub actions: Vec<f32>,
+    pub action_dim: usize,
+    /// Every sampled chunk, un-normalised (one entry unless several were requested).
+    pub samples: Vec<Vec<f32>>,
+    pub attention: Option<AttentionCapture>,
+    /// Non-fatal notes: prompt truncated, no normalisation stats, …
+    pub warnings: Vec<String>,
+}
+
+pub struct RobotPolicy {
+    model: Pi05,
+    tokenizer: PromptTokenizer,
+    normalizer: Normalizer,
+    images: ImagePreprocessor,
+    action_dim: usize,
+    /// Seed of the next chunk's noise; advanced per chunk so successive chunks differ.
+    next_seed: u64,
+    /// Attention edit applied at every expert layer and step.
+    pub intervention: Option<Intervention>,
+    /// Extra denoising steps to capture besides the one a strategy asks for.
+    pub extra_capture: StepSelection,
+    load_warnings: Vec<String>,
+}
+
+impl RobotPolicy {
+    /// Loads the model, the tokenizer (`tokenizer.json` in the checkpoint unless given) and
+    /// the normalisation stats saved next to the checkpoint.
+    pub fn load(dir: &Path, tokenizer: Option<&Path>, precision: Precision, device: &Device) -> Result<Self> {
+        let model = Pi05::load(dir, precision, device)?;
+        let tokenizer_path: PathBuf = tokenizer.map(Path::to_path_buf).unwrap_or_else(|| dir.join("tokenizer.json"));
+        let max_len = model.config().tokenizer_max_length;
+        let tokenizer = PromptTokenizer::from_file(&tokenizer_path, max_len).map_err(preprocess_error)?;
+        let (normalizer, warnings) = Normalizer::load(dir).map_err(preprocess_error)?;
+        let cfg = model.config();
+        let action_dim = cfg.action_dim.or(normalizer.action_dim()).unwrap_or(cfg.max_action_dim).min(cfg.max_action_dim);
+        Ok(Self {
+            images: ImagePreprocessor::new(cfg.vision.image_size),
+            tokenizer,
+            normalizer,
+            action_dim,
+            next_seed: 0,
+            intervention: None,
+            extra_capture: StepSelection::None,
+            load_warnings: warnings.into_iter().map(|w| w.0).collect(),
+            model,
+        })
+    }
+
+    pub fn model(&self) -> &Pi05 {
+        &self.model
+    }
+
+    pub fn action_dim(&self) -> usize {
+        self.action_dim
+    }
+
+    /// Warnings raised while loading (e.g. no normalisation stats: identity is used).
+    pub fn load_warnings(&self) -> &[String] {
+        &self.load_warnings
+    }
+
+    /// Seeds the noise of the next chunk (each chunk then advances the seed by one).
+    pub fn set_seed(&mut self, seed: u64) {
+        self.next_seed = seed;
+    }
+
+    /// The checkpoint's camera names, in slot order.
+    pub fn camera_names(&self) -> Vec<String> {
+        self.model.config().cameras.iter().map(|c| c.name.clone()).collect()
+    }
+
+    fn camera_slot(&self, name: &str) -> Result<usize> {
+        let cameras = &self.model.config().cameras;
+        let short = |full: &str| full.rsplit('.').next().unwrap_or(full).to_string();
+        cameras
+            .iter()
+            .position(|c| c.name == name || short(&c.name) == name || c.name.replace('.', "/") == name)
+            .ok_or_else(|| {
+                let known: Vec<String> = cameras.iter().map(|c| short(&c.name)).collect();
+                PolicyError::Input(format!("unknown camera `{name}` (this checkpoint has: {})", known.join(", ")))
+            })
+    }
+
+    /// Preprocesses an observation into the model's raw inputs.
+    pub fn prepare(&self, observation: &Observation) -> Result<(PrefixInputs, Vec<String>)> {
+        let cfg = self.model.config();
+        let slots = cfg.cameras.len().max(1);
+        let mut frames: Vec<Option<&RgbImage>> = vec![None; slots];
+        for (name, image) in &observation.images {
+            let slot = if cfg.cameras.is_empty() { 0 } else { self.camera_slot(name)? };
+            if frames[slot].is_some() {
+                return Err(PolicyError::Input(format!("camera `{name}` given twice")));
+            }
+            frames[slot] = Some(image);
+        }
+        let device = self.model.device();
+        let s = cfg.vision.image_size;
+        let mut images = Vec::with_capacity(slots);
+        let mut image_masks = Vec::with_capacity(slots);
+        for frame in frames {
+            let processed = self.images.process_optional(frame).map_err(preprocess_error)?;
+            images.push(Tensor::from_vec(processed.pixels, (3, s, s), device)?);
+            image_masks.push(processed.mask);
+        }
+        let state = observation.state.clone().unwrap_or_default();
+        if let Some(expected) = cfg.state_dim.or(self.normalizer.state_dim()) {
+            if observation.state.is_some() && state.len() != expected {
+                return Err(PolicyError::Input(format!(
+                    "state has {} values, this checkpoint expects {expected}",
+                    state.len()
+                )));
+            }
+        }
+        let normalized = self.normalizer.normalize_state(&state).map_err(preprocess_error)?;
+        let tokenized = self.tokenizer.encode(&observation.prompt, &normalized).map_err(preprocess_error)?;
+        let warnings = tokenized.warning(self.tokenizer.max_len()).into_iter().map(|w| w.0).collect();
+        Ok((PrefixInputs { images, image_masks, tokens: tokenized.tokens, token_mask: tokenized.mask }, warnings))
+    }
+
+    /// Predicts one chunk; `noise` (B, chunk, max_action_dim) overrides the seeded draw.
+    pub fn predict_chunk(
+        &mut self,
+        observation: &Observation,
+        request: &ChunkRequest,
+        noise: Option<Tensor>,
+    ) -> Result<RobotChunk> {
+        let (inputs, warnings) = self.prepare(observation)?;
+        let cfg = self.model.config();
+        let samples = request.samples.max(1);
+        let noise = match noise {
+            Some(noise) => noise,
+            None => {
+                let seed = self.next_seed;
+                self.next_seed = self.next_seed.wrapping_add(1);
+                standard_normal(seed, (samples, cfg.chunk_size, cfg.max_action_dim), self.model.device())?
+            }
+        };
+        let mut capture = self.extra_capture.clone();
+        if let Some(step) = request.capture_step {
+            capture = capture.with(step);
+        }
+        let options = SampleOptions { num_steps: None, capture, intervention: self.intervention };
+        let sample = self.model.sample_actions(&inputs, &noise, &options)?;
+
+        let (batch, chunk, model_dim) = sample.actions.dims3()?;
+        let raw = sample.actions.flatten_all()?.to_vec1::<f32>()?;
+        let mut unnormalized = Vec::with_capacity(batch);
+        for row in raw.chunks_exact(chunk * model_dim) {
+            unnormalized.push(
+                self.normalizer.unnormalize_actions(row, model_dim, self.action_dim).map_err(preprocess_error)?,
+            );
+        }
+        let mut mean = vec![0.0f32; chunk * self.action_dim];
+        for sample in &unnormalized {
+            for (m, v) in mean.iter_mut().zip(sample) {
+                *m += v / batch as f32;
+            }
+        }
+        let actions = if batch == 1 { unnormalized[0].clone() } else { mean };
+        Ok(RobotChunk {
+            actions,
+            action_dim: self.action_dim,
+            samples: unnormalized,
+            attention: sample.attention,
+            warnings,
+        })
+    }
+}
+
+impl ChunkPolicy for RobotPolicy {
+    type Observation = Observation;
+    type Error = PolicyError;
+
+    fn predict(&mut self, observation: &Observation, request: &ChunkRequest) -> Result<PredictedChunk> {
+        let chunk = self.predict_chunk(observation, request, None)?;
+        let p = chunk.actions.len() / chunk.action_dim.max(1);
+        let mut predicted = PredictedChunk::new(chunk.actions, p, chunk.action_dim);
+        if let (Some(step), Some(capture)) = (request.capture_step, &chunk.attention) {
+            predicted = predicted.with_attention(horizon_attention(capture, step)?);
+        }
+        if request.samples > 1 {
+            predicted = predicted.with_samples(chunk.samples);
+        }
+        Ok(predicted)
+    }
+}
+
+/// The (layers, heads, chunk, keys) block of one captured step, as the horizon crate takes it.
+pub fn horizon_attention(capture: &AttentionCapture, step: usize) -> Result<Attention> {
+    let weights = capture
+        .step(step)
+        .ok_or_else(|| PolicyError::Input(format!("denoising step {step} was not captured")))?;
+    Ok(Attention::Capture {
+        weights: weights.to_vec(),
+        shape: CaptureShape {
+            layers: capture.layers,
+            heads: capture.heads,
+            actions: capture.queries,
+            keys: capture.keys,
+        },
+    })
+}
+
+fn preprocess_error(e: vla_preprocess::PreprocessError) -> PolicyError {
+    PolicyError::Input(e.to_string())
+}
