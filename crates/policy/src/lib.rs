@@ -29,3 +29,6 @@ pub mod noise;
 pub mod robot;
 
 pub use robot::{Observation, RobotChunk, RobotPolicy};
+
+/// The tensor device type, re-exported so a controller needs no direct candle dependency.
+pub use candle_core::Device;
