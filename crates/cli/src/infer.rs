@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
+use autohorizon::alg::AutoHorizonConfig;
 use autohorizon::strategy::{ChunkRequest, HorizonStrategy, PredictedChunk, Strategy};
 use candle_core::{Device, Tensor};
 use vla_policy::robot::horizon_attention;
@@ -14,7 +15,7 @@ use vla_policy::{
 };
 
 use crate::output::{chunk_table, json_rows, write_safetensors};
-use crate::{model_source, npy};
+use crate::{model_source, npy, picture};
 
 #[derive(clap::Args)]
 pub struct InferArgs {
@@ -39,6 +40,11 @@ pub struct InferArgs {
     /// Write the captured attention (steps, layers, heads, chunk, keys) to this safetensors file.
     #[arg(long, value_name = "OUT.safetensors")]
     dump_attention: Option<PathBuf>,
+    /// Draw the capture step's attention (the strategy's, else step 2) as a PNG: the action
+    /// queries' attention over vision | language | action keys, and the action
+    /// self-attention with the execution horizon marked.
+    #[arg(long, value_name = "OUT.png")]
+    attention_png: Option<PathBuf>,
     /// Denoising steps whose attention to capture: all, none, or e.g. 0,2,9.
     #[arg(long, default_value = "none")]
     capture_steps: StepSelection,
@@ -74,10 +80,16 @@ pub fn run(args: InferArgs) -> Result<()> {
     let dir = model_source::resolve(&args.model)?;
     let mut strategy = args.strategy.clone();
     let request = strategy.request();
-    let capture = match request.capture_step {
+    let mut capture = match request.capture_step {
         Some(step) => args.capture_steps.clone().with(step),
         None => args.capture_steps.clone(),
     };
+    // The step the picture shows: the strategy's capture step, else AutoHorizon's default.
+    let picture_step = request.capture_step.unwrap_or(AutoHorizonConfig::DEFAULT_CAPTURE_STEP);
+    if args.attention_png.is_some() {
+        capture = capture.with(picture_step);
+    }
+    model_source::preload_with_progress(&dir);
     let outcome = match &args.inputs {
         Some(inputs) => infer_raw(&args, &dir, inputs, &request, capture)?,
         None => infer_observation(&args, &dir, &request, capture)?,
@@ -90,6 +102,19 @@ pub fn run(args: InferArgs) -> Result<()> {
         write_safetensors(path, &[("attention", capture.shape().to_vec(), &capture.weights)])?;
     } else if let Some(path) = &args.dump_attention {
         bail!("{}: nothing was captured (pass --capture-steps)", path.display());
+    }
+
+    if let Some(path) = &args.attention_png {
+        let capture = outcome.capture.as_ref().context("no attention was captured for the picture")?;
+        let cameras = model_cameras(&dir)?;
+        let notes = picture::Annotations {
+            step: picture_step,
+            horizon: decision.horizon,
+            forward_backward: decision.estimate.as_ref().map(|e| (e.forward, e.backward)),
+            strategy: &strategy.to_string(),
+            cameras,
+        };
+        picture::write(path, capture, &notes).with_context(|| format!("{}: attention picture", path.display()))?;
     }
 
     let chunk = &outcome.chunk;
@@ -171,7 +196,17 @@ fn infer_raw(
     let inputs = RawInputs::load(inputs_path, &device)?;
     let cfg = model.config();
     let samples = request.samples.max(1);
-    let noise = noise_for(args, inputs.noise.clone(), samples, cfg.chunk_size, cfg.max_action_dim)?;
+    let (chunk, dim) = (cfg.chunk_size, cfg.max_action_dim);
+    if let Some(noise) = &inputs.noise {
+        if !matches!(noise.dims(), [k, c, d] if *k >= 1 && *c == chunk && *d == dim) {
+            bail!(
+                "{}: tensor `noise` has shape {:?}, expected [1, {chunk}, {dim}] (chunk_size, max_action_dim)",
+                inputs_path.display(),
+                noise.dims()
+            );
+        }
+    }
+    let noise = noise_for(args, inputs.noise.clone(), samples, chunk, dim)?;
 
     let started = Instant::now();
     let prefix = model.encode_prefix(&inputs.prefix)?;
@@ -203,6 +238,11 @@ fn infer_observation(args: &InferArgs, dir: &Path, request: &ChunkRequest, captu
     let Some(prompt) = &args.prompt else {
         bail!("give --inputs FILE, or --prompt TEXT with --image PATH (see vla infer --help)");
     };
+    if prompt.trim().is_empty() {
+        bail!("--prompt is empty; give the instruction, e.g. --prompt \"pick up the red block\"");
+    }
+    // Parse the cheap inputs before the (possibly large) model load.
+    let state = args.state.as_deref().map(parse_state).transpose()?;
     let device = Device::Cpu;
     let started = Instant::now();
     let mut policy = RobotPolicy::load(dir, args.tokenizer.as_deref(), args.precision, &device)?;
@@ -224,7 +264,6 @@ fn infer_observation(args: &InferArgs, dir: &Path, request: &ChunkRequest, captu
         let image = vla_preprocess::load_image(path)?;
         images.push((camera, image));
     }
-    let state = args.state.as_deref().map(parse_state).transpose()?;
     let observation = Observation { images, prompt: prompt.clone(), state };
 
     let cfg = policy.model().config();
@@ -262,6 +301,12 @@ fn with_strategy_inputs(
         chunk = chunk.with_samples(samples);
     }
     Ok(chunk)
+}
+
+/// The checkpoint's short camera names (after the last dot), in slot order.
+fn model_cameras(dir: &Path) -> Result<Vec<String>> {
+    let cfg = vla_policy::ModelConfig::from_file(&dir.join("config.json"))?;
+    Ok(cfg.cameras.iter().map(|c| c.name.rsplit('.').next().unwrap_or(&c.name).to_string()).collect())
 }
 
 fn parse_state(text: &str) -> Result<Vec<f32>> {

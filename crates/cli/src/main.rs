@@ -6,6 +6,7 @@ mod infer;
 mod model_source;
 mod npy;
 mod output;
+mod picture;
 mod serve;
 
 use std::process::ExitCode;
