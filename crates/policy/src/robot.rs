@@ -65,6 +65,13 @@ impl RobotPolicy {
     pub fn load(dir: &Path, tokenizer: Option<&Path>, precision: Precision, device: &Device) -> Result<Self> {
         let model = Pi05::load(dir, precision, device)?;
         let tokenizer_path: PathBuf = tokenizer.map(Path::to_path_buf).unwrap_or_else(|| dir.join("tokenizer.json"));
+        if tokenizer.is_none() && !tokenizer_path.is_file() {
+            // Published π0.5 checkpoints do not ship PaliGemma's tokenizer; say where it is.
+            return Err(PolicyError::Input(format!(
+                "{} has no tokenizer.json: pass --tokenizer PATH (PaliGemma's tokenizer.json, from google/paligemma-3b-pt-224)",
+                dir.display()
+            )));
+        }
         let max_len = model.config().tokenizer_max_length;
         let tokenizer = PromptTokenizer::from_file(&tokenizer_path, max_len).map_err(preprocess_error)?;
         let (normalizer, warnings) = Normalizer::load(dir).map_err(preprocess_error)?;

@@ -76,3 +76,19 @@ fn unknown_camera_and_wrong_state_are_errors() {
     let error = policy.predict_chunk(&obs, &ChunkRequest::PLAIN, None).unwrap_err().to_string();
     assert!(error.contains("state has 3 values, this checkpoint expects 8"), "{error}");
 }
+
+#[test]
+fn checkpoint_without_tokenizer_says_where_to_get_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    for entry in std::fs::read_dir(demo()).unwrap() {
+        let path = entry.unwrap().path();
+        if path.file_name().unwrap() != "tokenizer.json" {
+            std::fs::copy(&path, tmp.path().join(path.file_name().unwrap())).unwrap();
+        }
+    }
+    let error = RobotPolicy::load(tmp.path(), None, Precision::F32, &Device::Cpu).err().unwrap().to_string();
+    assert!(error.contains("has no tokenizer.json: pass --tokenizer PATH"), "{error}");
+    // Pointing at a tokenizer elsewhere works.
+    let tokenizer = demo().join("tokenizer.json");
+    assert!(RobotPolicy::load(tmp.path(), Some(&tokenizer), Precision::F32, &Device::Cpu).is_ok());
+}
