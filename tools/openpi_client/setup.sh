@@ -31,7 +31,8 @@ else
         "$base" -m venv "$venv"
     fi
     # openpi-client pins numpy<2 itself; --upgrade-strategy keeps reruns cheap.
-    "$py" -m pip install --quiet --disable-pip-version-check --upgrade-strategy only-if-needed "$spec" >&2
+    # openpi-client 0.1.2 imports typing_extensions without declaring it: install it too.
+    "$py" -m pip install --quiet --disable-pip-version-check --upgrade-strategy only-if-needed "$spec" typing_extensions >&2
     "$py" -c 'import openpi_client.websocket_client_policy' >&2
 fi
 echo "$py"

@@ -1,0 +1,365 @@
+//! `vla serve` end to end: the built binary on a loopback port with the tiny checkpoint,
+//! driven by a tungstenite client and vla-server's msgpack-numpy codec; replies compared with
+//! `vla infer --json` on the same observation and seed.
+
+use std::io::{BufRead, BufReader};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use tungstenite::{Message, WebSocket};
+use vla_server::{close_code, DType, NdArray, Observation, Value};
+
+const CAMERA: &str = "observation.images.base_0_rgb";
+const STATE: [f32; 8] = [0.1, -0.2, 0.3, -0.4, 0.5, -0.6, 0.7, 0.05];
+/// Every token id of `Task: pick up the bowl, State: …` (12-token prefix) is below the tiny
+/// checkpoint's vocabulary of 512, although the test tokenizer has 576 entries: "the cup"
+/// would give `▁cup,` = 515, which the model refuses (tested below).
+const PROMPT: &str = "pick up the bowl";
+const BIN: &str = env!("CARGO_BIN_EXE_vla");
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+fn checkpoint() -> PathBuf {
+    repo().join("tests/fixtures/tiny_f32_1cam/checkpoint")
+}
+fn tokenizer() -> PathBuf {
+    repo().join("crates/preprocess/tests/fixtures/tokenizer.json")
+}
+
+/// A running `vla serve`; killed (and reaped) on drop, so a failing test leaves no orphan.
+struct ServerGuard {
+    child: Option<Child>,
+    addr: String,
+}
+
+impl ServerGuard {
+    fn start(extra: &[&str]) -> ServerGuard {
+        let mut child = Command::new(BIN)
+            .arg("serve")
+            .arg("--model")
+            .arg(checkpoint())
+            .arg("--tokenizer")
+            .arg(tokenizer())
+            .args(["--host", "127.0.0.1", "--port", "0"])
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn vla serve");
+        let stderr = child.stderr.take().unwrap();
+        let mut guard = ServerGuard { child: Some(child), addr: String::new() };
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                eprintln!("[vla serve] {line}");
+                if let Some(addr) = line.strip_prefix("listening on ws://") {
+                    let _ = tx.send(addr.to_string());
+                }
+            }
+        });
+        guard.addr = rx.recv_timeout(Duration::from_secs(120)).expect("vla serve did not print `listening on ws://…`");
+        guard
+    }
+
+    fn connect(&self) -> (WebSocket<TcpStream>, Value) {
+        let stream = TcpStream::connect(&self.addr).expect("tcp connect");
+        stream.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+        let (mut ws, _) = tungstenite::client(format!("ws://{}/", self.addr), stream).expect("ws handshake");
+        let meta = match ws.read().expect("metadata frame") {
+            Message::Binary(b) => vla_server::codec::decode(&b).expect("metadata decodes"),
+            other => panic!("expected binary metadata, got {other:?}"),
+        };
+        (ws, meta)
+    }
+
+    /// SIGTERM, then the exit status (within 10 s).
+    fn terminate(mut self) -> std::process::ExitStatus {
+        let mut child = self.child.take().unwrap();
+        let ok = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status().expect("kill");
+        assert!(ok.success());
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                return status;
+            }
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!("vla serve did not stop within 10 s of SIGTERM");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for ServerGuard {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// Deterministic 40×30 (W×H) RGB frame: not the model resolution, so resizing is exercised.
+fn frame() -> (usize, usize, Vec<u8>) {
+    let (w, h) = (40usize, 30usize);
+    let data = (0..w * h * 3).map(|i| ((i * 37 + (i / 7) * 11) % 256) as u8).collect();
+    (w, h, data)
+}
+
+fn hwc_to_chw(w: usize, h: usize, hwc: &[u8]) -> Vec<u8> {
+    let mut out = vec![0u8; hwc.len()];
+    for p in 0..w * h {
+        for c in 0..3 {
+            out[c * w * h + p] = hwc[p * 3 + c];
+        }
+    }
+    out
+}
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("vla-serve-test-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// `vla infer --json` on the frame (as a PNG), PROMPT and STATE with `seed`: (actions, horizon).
+fn vla_infer(png: &Path, seed: u64, extra: &[&str]) -> (Vec<Vec<f64>>, u64) {
+    let state: Vec<String> = STATE.iter().map(|v| v.to_string()).collect();
+    let out = Command::new(BIN)
+        .arg("infer")
+        .arg("--model")
+        .arg(checkpoint())
+        .arg("--tokenizer")
+        .arg(tokenizer())
+        .arg("--image")
+        .arg(png)
+        .args(["--prompt", PROMPT, "--state", &state.join(","), "--seed", &seed.to_string(), "--json"])
+        .args(extra)
+        .output()
+        .expect("run vla infer");
+    assert!(out.status.success(), "vla infer failed: {}", String::from_utf8_lossy(&out.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("vla infer --json output");
+    let actions = json["actions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|row| row.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect())
+        .collect();
+    (actions, json["horizon"].as_u64().unwrap())
+}
+
+fn request(ws: &mut WebSocket<TcpStream>, obs: &Observation) -> Value {
+    ws.send(Message::binary(obs.encode())).expect("send");
+    match ws.read().expect("reply") {
+        Message::Binary(b) => vla_server::codec::decode(&b).expect("reply decodes"),
+        Message::Text(t) => panic!("server refused the request: {t}"),
+        other => panic!("expected a binary reply, got {other:?}"),
+    }
+}
+
+fn actions_of(reply: &Value) -> (Vec<usize>, Vec<f32>) {
+    match reply.get("actions") {
+        Some(Value::NdArray(a)) => {
+            assert_eq!(a.dtype.to_string(), "<f4", "actions must be float32");
+            (a.shape.clone(), a.to_f32_vec().unwrap())
+        }
+        other => panic!("actions missing or not an ndarray: {other:?}"),
+    }
+}
+
+fn int(v: Option<&Value>) -> i64 {
+    match v {
+        Some(Value::Int(i)) => *i,
+        other => panic!("expected an int, got {other:?}"),
+    }
+}
+
+fn assert_same_actions(got: &[f32], want: &[Vec<f64>], what: &str) {
+    let want: Vec<f64> = want.iter().flatten().copied().collect();
+    assert_eq!(got.len(), want.len(), "{what}: action count");
+    let max = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+    assert!(max <= 1e-6, "{what}: max |server - vla infer| = {max}");
+}
+
+fn base_obs(image: NdArray) -> Observation {
+    Observation::new()
+        .with(CAMERA, image)
+        .with("observation.state", NdArray::from_f32(vec![8], &STATE).unwrap())
+        .with("prompt", PROMPT)
+}
+
+#[test]
+fn replies_match_vla_infer_seed_by_seed_and_sigterm_exits_cleanly() {
+    let dir = temp_dir("parity");
+    let (w, h, hwc) = frame();
+    let png = dir.join("frame.png");
+    image::RgbImage::from_raw(w as u32, h as u32, hwc.clone()).unwrap().save(&png).unwrap();
+
+    let server = ServerGuard::start(&["--seed", "7"]);
+    let (mut ws, meta) = server.connect();
+    assert_eq!(int(meta.get("chunk_size")), 10);
+    assert_eq!(int(meta.get("action_dim")), 7);
+    assert_eq!(int(meta.get("execution_horizon")), 10);
+    assert_eq!(meta.get("model_name"), Some(&Value::Str("tiny_f32_1cam".into())));
+    assert_eq!(meta.get("strategy"), Some(&Value::Str("autohorizon".into())));
+    assert_eq!(meta.get("camera_features"), Some(&Value::Array(vec![Value::Str(CAMERA.into())])));
+    assert_eq!(int(meta.get("seed")), 7);
+    let features = meta.get("input_features").expect("input_features");
+    let shape = |name: &str| features.get(name).and_then(|f| f.get("shape")).cloned();
+    let ints = |v: &[i64]| Some(Value::Array(v.iter().map(|&i| Value::Int(i)).collect()));
+    assert_eq!(shape(CAMERA), ints(&[28, 28, 3]));
+    assert_eq!(shape("observation.state"), ints(&[8]));
+    assert_eq!(features.get("prompt").and_then(|f| f.get("dtype")), Some(&Value::Str("str".into())));
+
+    // 1st reply (seed 7): uint8 HWC, lerobot names.
+    let reply = request(&mut ws, &base_obs(NdArray::from_u8(vec![h, w, 3], hwc.clone()).unwrap()));
+    let keys: Vec<&str> = match &reply {
+        Value::Map(m) => m.iter().map(|(k, _)| k.as_str()).collect(),
+        _ => unreachable!(),
+    };
+    assert_eq!(keys, ["actions", "execution_horizon", "policy_timing", "server_timing", "noise_seed"]);
+    assert_eq!(int(reply.get("noise_seed")), 7);
+    let (shape, acts) = actions_of(&reply);
+    assert_eq!(shape, [10, 7]);
+    let (want, horizon) = vla_infer(&png, 7, &[]);
+    assert_same_actions(&acts, &want, "seed 7, uint8 HWC");
+    assert_eq!(int(reply.get("execution_horizon")) as u64, horizon);
+    assert!(matches!(reply.get("policy_timing").and_then(|t| t.get("infer_ms")), Some(Value::Float(x)) if *x > 0.0));
+    assert!(matches!(reply.get("server_timing").and_then(|t| t.get("infer_ms")), Some(Value::Float(_))));
+
+    // 2nd reply (seed 8): uint8 CHW with a batch dim, openpi '/' names, from a second client.
+    let (mut ws2, _) = server.connect();
+    let chw = Observation::new()
+        .with("observation/images/base_0_rgb", NdArray::from_u8(vec![1, 3, h, w], hwc_to_chw(w, h, &hwc)).unwrap())
+        .with("observation/state", NdArray::from_f32(vec![1, 8], &STATE).unwrap())
+        .with("prompt", PROMPT);
+    let (_, acts) = actions_of(&request(&mut ws2, &chw));
+    assert_same_actions(&acts, &vla_infer(&png, 8, &[]).0, "seed 8, uint8 CHW, '/' names");
+
+    // 3rd reply (seed 9): float HWC in [0, 1] is the same frame after round(x*255).
+    let floats: Vec<f32> = hwc.iter().map(|&b| b as f32 / 255.0).collect();
+    let (_, acts) = actions_of(&request(&mut ws, &base_obs(NdArray::from_f32(vec![h, w, 3], &floats).unwrap())));
+    assert_same_actions(&acts, &vla_infer(&png, 9, &[]).0, "seed 9, float HWC");
+
+    drop((ws, ws2));
+    let status = server.terminate();
+    assert!(status.success(), "vla serve exited with {status} after SIGTERM");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn static_strategy_sets_the_horizon_and_a_missing_camera_is_masked() {
+    let server = ServerGuard::start(&["--strategy", "static:3"]);
+    let (mut ws, meta) = server.connect();
+    assert_eq!(int(meta.get("execution_horizon")), 3);
+    assert_eq!(meta.get("strategy"), Some(&Value::Str("static:3".into())));
+    let obs = Observation::new()
+        .with("observation.state", NdArray::from_f32(vec![8], &STATE).unwrap())
+        .with("prompt", PROMPT);
+    let reply = request(&mut ws, &obs);
+    assert_eq!(int(reply.get("execution_horizon")), 3);
+    assert_eq!(actions_of(&reply).0, [10, 7]);
+}
+
+fn expect_refusal(ws: &mut WebSocket<TcpStream>) -> (String, u16) {
+    let text = match ws.read().expect("error text frame") {
+        Message::Text(t) => t.to_string(),
+        other => panic!("expected a text reason, got {other:?}"),
+    };
+    assert!(!text.contains('\n'), "reason must be one line: {text:?}");
+    loop {
+        match ws.read() {
+            Ok(Message::Close(Some(f))) => return (text, u16::from(f.code)),
+            Ok(Message::Close(None)) => panic!("close frame without a code"),
+            Ok(_) => continue,
+            Err(e) => panic!("expected a close frame after {text:?}, got error {e}"),
+        }
+    }
+}
+
+#[test]
+fn bad_requests_get_a_reason_and_the_next_client_is_served() {
+    let server = ServerGuard::start(&["--max-message-bytes", "65536"]);
+    let (w, h, hwc) = frame();
+    let good = base_obs(NdArray::from_u8(vec![h, w, 3], hwc).unwrap());
+    let whole = good.encode();
+    let mut nan_state = STATE;
+    nan_state[2] = f32::NAN;
+    let bad = |o: Observation| Message::binary(o.encode());
+    let cases: Vec<(&str, Message, &str, u16)> = vec![
+        ("malformed msgpack", Message::binary(vec![0xc1, 0x00]), "invalid msgpack at byte 0", close_code::INVALID_PAYLOAD),
+        ("truncated msgpack", Message::binary(whole[..whole.len() / 2].to_vec()), "truncated msgpack", close_code::INVALID_PAYLOAD),
+        (
+            "wrong-shape image",
+            bad(good.clone().with(CAMERA, NdArray::from_u8(vec![28, 28, 4], vec![0; 28 * 28 * 4]).unwrap())),
+            "'observation.images.base_0_rgb': expected shape HxWx3 or 3xHxW, got [28, 28, 4]",
+            close_code::INVALID_PAYLOAD,
+        ),
+        (
+            "wrong-dtype image",
+            bad(good.clone().with(CAMERA, NdArray::new(DType::I64, vec![1, 1, 3], vec![0; 24]).unwrap())),
+            "expected an image array",
+            close_code::INVALID_PAYLOAD,
+        ),
+        (
+            "missing prompt",
+            bad(Observation::new().with("observation.state", NdArray::from_f32(vec![8], &STATE).unwrap())),
+            "missing observation key 'prompt' (got: observation.state)",
+            close_code::INVALID_PAYLOAD,
+        ),
+        (
+            "missing state",
+            bad(Observation::new().with("prompt", PROMPT)),
+            "missing observation key 'observation.state'",
+            close_code::INVALID_PAYLOAD,
+        ),
+        (
+            "wrong state length",
+            bad(good.clone().with("observation.state", NdArray::from_f32(vec![3], &[0.0; 3]).unwrap())),
+            "'observation.state': expected shape [8], got [3]",
+            close_code::INVALID_PAYLOAD,
+        ),
+        (
+            "NaN state",
+            bad(good.clone().with("observation.state", NdArray::from_f32(vec![8], &nan_state).unwrap())),
+            "'observation.state': non-finite value (NaN) at flat index 2",
+            close_code::INVALID_PAYLOAD,
+        ),
+        (
+            "unknown camera",
+            bad(good.clone().with("observation/images/wrist", NdArray::from_u8(vec![2, 2, 3], vec![0; 12]).unwrap())),
+            "'observation/images/wrist': not a camera of this checkpoint",
+            close_code::INVALID_PAYLOAD,
+        ),
+        (
+            "token id outside the checkpoint's vocabulary",
+            bad(good.clone().with("prompt", "pick up the cup")),
+            "token 5 is id 515, outside the vocabulary [0, 512)",
+            close_code::INVALID_PAYLOAD,
+        ),
+        (
+            "oversize",
+            Message::binary(vec![0u8; 100 * 1024]),
+            "message of 102400 bytes exceeds the server limit of 65536 bytes",
+            close_code::MESSAGE_TOO_BIG,
+        ),
+    ];
+    for (what, message, reason, code) in cases {
+        let (mut ws, _) = server.connect();
+        ws.send(message).expect("send");
+        let (text, got_code) = expect_refusal(&mut ws);
+        assert!(text.contains(reason), "{what}: reason {text:?} lacks {reason:?}");
+        assert_eq!(got_code, code, "{what}: close code ({text})");
+    }
+    // A new client is served normally afterwards.
+    let (mut ws, _) = server.connect();
+    let reply = request(&mut ws, &good);
+    assert_eq!(actions_of(&reply).0, [10, 7]);
+}
