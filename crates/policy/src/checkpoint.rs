@@ -141,6 +141,13 @@ impl Checkpoint {
         let tensor = Tensor::from_raw_buffer(bytes, source_dtype, &entry.shape, device)
             .and_then(|t| t.to_dtype(dtype))
             .map_err(|e| CheckpointError::NotSafetensors { path: file.path.clone(), reason: format!("tensor `{full}`: {e}") })?;
+        // The tensor owns a copy now: drop the range's pages from this mapping so the copy and
+        // the mapped file are not both resident (a later read of the range refaults them).
+        // SAFETY: the map is a shared, read-only file mapping: MADV_DONTNEED discards no data.
+        #[cfg(unix)]
+        let _ = unsafe {
+            file.mmap.unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, entry.range.start, entry.range.len())
+        };
         Ok(tensor)
     }
 }

@@ -117,7 +117,7 @@ impl Pi05 {
     }
 
     /// Vision tower and projector over the kept cameras, one batched pass: (n, patches, width).
-    fn embed_images(&self, inputs: &PrefixInputs) -> Result<Option<Tensor>> {
+    pub fn embed_images(&self, inputs: &PrefixInputs) -> Result<Option<Tensor>> {
         let kept: Vec<&Tensor> = inputs
             .images
             .iter()
