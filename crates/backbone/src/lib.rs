@@ -12,6 +12,7 @@
 pub mod attention;
 pub mod gemma;
 pub mod linear;
+pub mod matmul;
 pub mod norm;
 pub mod rope;
 pub mod siglip;

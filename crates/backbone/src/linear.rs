@@ -1,19 +1,34 @@
-use candle_core::{Module, Result, Tensor};
+use candle_core::{CpuStorage, DType, Module, Result, Storage, Tensor};
 use candle_nn::VarBuilder;
+use half::bf16;
+
+use crate::matmul;
+
+/// From this many rows on, f32 layers use candle's (packed, AVX-512) GEMM instead of ours.
+const F32_PACKED_MIN_ROWS: usize = 64;
 
 /// `y = x·Wᵀ + b` over the last dimension, for inputs of any rank.
 ///
 /// The input is folded to two dimensions so that one GEMM covers every token of every batch
-/// row; candle's batched path would broadcast the weight instead.
+/// row. On the CPU, f32 and bf16 weights go through the hand-written kernels of
+/// [`crate::matmul`], reading the weight in its stored (out × in) layout with no copy or
+/// conversion; bf16 weights multiply activations rounded to bf16 with f32 accumulation.
+/// Other devices and dtypes use candle's matmul.
 #[derive(Debug, Clone)]
 pub struct Linear {
     weight: Tensor,
     bias: Option<Tensor>,
+    /// The bias in f32, added by the CPU kernels.
+    bias_f32: Option<Vec<f32>>,
 }
 
 impl Linear {
     pub fn new(weight: Tensor, bias: Option<Tensor>) -> Self {
-        Self { weight, bias }
+        // A bias is small: keep an f32 copy for the kernels (`None` if it cannot be read).
+        let bias_f32 = bias
+            .as_ref()
+            .and_then(|b| b.to_dtype(DType::F32).and_then(|b| b.flatten_all()?.to_vec1::<f32>()).ok());
+        Self { weight, bias, bias_f32 }
     }
 
     pub fn load(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Self> {
@@ -30,6 +45,45 @@ impl Linear {
     pub fn out_dim(&self) -> usize {
         self.weight.dims()[0]
     }
+
+    pub fn weight(&self) -> &Tensor {
+        &self.weight
+    }
+
+    /// The CPU kernels' result for (rows × in_dim) f32 activations, or `None` when this
+    /// layer is not for them (another device, an unsupported dtype, a strided weight).
+    fn forward_cpu(&self, x2: &Tensor, rows: usize, in_dim: usize) -> Result<Option<Tensor>> {
+        if !x2.device().is_cpu() || x2.dtype() != DType::F32 || (self.bias.is_some() && self.bias_f32.is_none()) {
+            return Ok(None);
+        }
+        // f32 with many rows (the prefix, the vision tower): candle's packed GEMM (the `gemm`
+        // crate with its AVX-512 kernels enabled) is faster than the dot-product kernel.
+        if self.weight.dtype() == DType::F32 && rows >= F32_PACKED_MIN_ROWS {
+            return Ok(None);
+        }
+        let (w_storage, w_layout) = self.weight.storage_and_layout();
+        let Some((w_start, w_end)) = w_layout.contiguous_offsets() else { return Ok(None) };
+        let Storage::Cpu(w_cpu) = &*w_storage else { return Ok(None) };
+        let x2 = x2.contiguous()?;
+        let (x_storage, x_layout) = x2.storage_and_layout();
+        let (Storage::Cpu(CpuStorage::F32(x_all)), Some((x_start, x_end))) = (&*x_storage, x_layout.contiguous_offsets())
+        else {
+            return Ok(None);
+        };
+        let x = &x_all[x_start..x_end];
+        let n = self.out_dim();
+        let mut y = vec![0.0f32; rows * n];
+        let bias = self.bias_f32.as_deref();
+        match w_cpu {
+            CpuStorage::F32(w) => matmul::matmul_f32(x, &w[w_start..w_end], bias, &mut y, rows, n, in_dim),
+            CpuStorage::BF16(w) => {
+                let w: &[bf16] = &w[w_start..w_end];
+                matmul::matmul_bf16(x, w, bias, &mut y, rows, n, in_dim)
+            }
+            _ => return Ok(None),
+        }
+        Ok(Some(Tensor::from_vec(y, (rows, n), x2.device())?))
+    }
 }
 
 impl Module for Linear {
@@ -37,16 +91,19 @@ impl Module for Linear {
         let dims = x.dims();
         let in_dim = dims[dims.len() - 1];
         let rows = x.elem_count() / in_dim;
+        let mut out_dims = dims.to_vec();
+        *out_dims.last_mut().expect("rank ≥ 1") = self.out_dim();
+        let x2 = x.reshape((rows, in_dim))?;
+        if let Some(y) = self.forward_cpu(&x2, rows, in_dim)? {
+            return y.reshape(out_dims);
+        }
         // Weights may be stored narrower (bf16) than the activations (f32): multiply in the
         // weights' dtype and hand back the activations' dtype.
-        let x2 = x.reshape((rows, in_dim))?.to_dtype(self.weight.dtype())?;
+        let x2 = x2.to_dtype(self.weight.dtype())?;
         let mut y = x2.matmul(&self.weight.t()?)?;
         if let Some(bias) = &self.bias {
             y = y.broadcast_add(bias)?;
         }
-        let y = y.to_dtype(x.dtype())?;
-        let mut out_dims = dims.to_vec();
-        *out_dims.last_mut().expect("rank ≥ 1") = self.out_dim();
-        y.reshape(out_dims)
+        y.to_dtype(x.dtype())?.reshape(out_dims)
     }
 }

@@ -1,0 +1,77 @@
+//! The linear layers' GEMM at π0.5's shapes: our AVX-512 f32 kernel, our AVX512-BF16 kernel
+//! and candle's matmul (the previous path), same inputs, one process.
+//!
+//!     CARGO_TARGET_DIR=/work/targets/perf cargo bench -p vla-benches --bench matmul
+//!
+//! `VLA_BENCH_SHAPES=prefix|expert|all` picks the shapes (default all), `VLA_BENCH_RUNS` the runs.
+
+use candle_core::{DType, Device, Tensor};
+use half::bf16;
+use vla_backbone::matmul::{self, Backend};
+use vla_benches::{report, runs, time_ms};
+
+fn values(len: usize, seed: u32) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(2_654_435_761) | 1;
+    (0..len)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        })
+        .collect()
+}
+
+fn main() {
+    let which = std::env::var("VLA_BENCH_SHAPES").unwrap_or_else(|_| "all".into());
+    // (label, m = tokens, n = out, k = in)
+    let mut shapes: Vec<(&str, usize, usize, usize)> = Vec::new();
+    if which == "all" || which == "prefix" {
+        shapes.extend([
+            ("gemma2b q_proj (prefix 552 tok)", 552, 2048, 2048),
+            ("gemma2b gate_proj (prefix)", 552, 16384, 2048),
+            ("gemma2b down_proj (prefix)", 552, 2048, 16384),
+            ("siglip fc1 (2 images)", 512, 4304, 1152),
+            ("siglip fc2 (2 images)", 512, 1152, 4304),
+        ]);
+    }
+    if which == "all" || which == "expert" {
+        shapes.extend([
+            ("gemma300m gate_proj (50 actions)", 50, 4096, 1024),
+            ("gemma300m down_proj (50 actions)", 50, 1024, 4096),
+            ("adarms dense (1 row)", 1, 3072, 1024),
+        ]);
+    }
+    let n_runs = runs(5);
+    println!("threads {} · f32 kernel {:?} · bf16 kernel {:?}", matmul::threads(), Backend::detect_f32(), Backend::detect_bf16());
+    for (label, m, n, k) in shapes {
+        let x = values(m * k, 1);
+        let w = values(n * k, 2);
+        let wb: Vec<bf16> = w.iter().map(|&v| bf16::from_f32(v)).collect();
+        let mut y = vec![0.0f32; m * n];
+        let gflop = 2.0 * (m * n * k) as f64 / 1e9;
+        let rate = |s: &[f64]| format!("{:.1} GFLOP/s", gflop / (vla_benches::median(s) / 1e3));
+
+        let xt = Tensor::from_vec(x.clone(), (m, k), &Device::Cpu).unwrap();
+        let wt = Tensor::from_vec(w.clone(), (n, k), &Device::Cpu).unwrap();
+        let wt_t = wt.t().unwrap();
+        let s = time_ms(1, n_runs, || {
+            let _ = xt.matmul(&wt_t).unwrap();
+        });
+        report(&format!("{label} candle f32"), &s, &rate(&s));
+        let s = time_ms(1, n_runs, || matmul::matmul_f32(&x, &w, None, &mut y, m, n, k));
+        report(&format!("{label} ours f32"), &s, &rate(&s));
+        let s = time_ms(1, n_runs, || matmul::matmul_bf16(&x, &wb, None, &mut y, m, n, k));
+        report(&format!("{label} ours bf16"), &s, &rate(&s));
+        if m * n * k <= 50 * 4096 * 1024 {
+            // candle's bf16 matmul widens both operands to f32 on every call.
+            let xb = xt.to_dtype(DType::BF16).unwrap();
+            let wbt = wt.to_dtype(DType::BF16).unwrap();
+            let wbt_t = wbt.t().unwrap();
+            let s = time_ms(1, n_runs, || {
+                let _ = xb.matmul(&wbt_t).unwrap();
+            });
+            report(&format!("{label} candle bf16"), &s, &rate(&s));
+        }
+    }
+}

@@ -1,0 +1,495 @@
+//! Hand-written CPU GEMM for the linear layers: `y[m, n] = Σ_k x[m, k] · w[n, k] (+ bias[n])`,
+//! with `w` in the checkpoint's own layout (out × in, row-major), so no weight is repacked or
+//! copied to multiply.
+//!
+//! Two element types share one blocking scheme:
+//! * f32 weights (the parity mode): AVX-512F FMAs, 16 products per instruction;
+//! * bf16 weights: activations rounded to bf16 once per call, then AVX512-BF16 `vdpbf16ps`
+//!   (32 bf16 products summed pairwise into 16 f32 lanes per instruction), f32 accumulation.
+//!
+//! Both are dot-product kernels over a 4 × 4 tile of (activation row, weight row) pairs:
+//! 8 loads feed 16 multiply-adds per K-step, the 16 accumulators are reduced horizontally
+//! once at the end of K. Work is split over blocks of weight rows with rayon (the same global
+//! pool candle's own GEMM uses, so the two never oversubscribe the cores); a block is sized
+//! to stay in L2 while every activation tile streams past it.
+//!
+//! Without AVX-512 (or AVX512-BF16) at run time, a portable scalar kernel computes the same
+//! sums; [`Backend::detect`] says which one runs.
+
+use half::bf16;
+use rayon::prelude::*;
+
+/// Which kernel a matmul call runs on this CPU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    Avx512,
+    Scalar,
+}
+
+impl Backend {
+    /// The f32 kernel: AVX-512F when the CPU has it.
+    pub fn detect_f32() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return Backend::Avx512;
+        }
+        Backend::Scalar
+    }
+
+    /// The bf16 kernel: AVX-512F + AVX512-BF16 (`vdpbf16ps`) when the CPU has both.
+    pub fn detect_bf16() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512bf16")
+        {
+            return Backend::Avx512;
+        }
+        Backend::Scalar
+    }
+}
+
+/// Threads the kernels (and candle's own GEMM) split work over: rayon's global pool.
+pub fn threads() -> usize {
+    rayon::current_num_threads()
+}
+
+/// The kernel the linear layers run for f32 or bf16 weights on this CPU, for reports.
+pub fn kernel_name(bf16_weights: bool) -> &'static str {
+    match (bf16_weights, bf16_weights.then(Backend::detect_bf16).unwrap_or_else(Backend::detect_f32)) {
+        (false, Backend::Avx512) => "avx512f-fma",
+        (false, Backend::Scalar) => "scalar-f32",
+        (true, Backend::Avx512) => "avx512bf16-vdpbf16ps",
+        (true, Backend::Scalar) => "scalar-bf16",
+    }
+}
+
+const MR: usize = 4;
+const NR: usize = 4;
+/// Bytes of weight rows one task keeps hot in L2 while the activation tiles stream past.
+const BLOCK_BYTES: usize = 512 * 1024;
+/// Bytes of one row's K-slice: an MR-row activation tile of 4 × 4 KiB stays in L1.
+const KC_BYTES: usize = 4096;
+
+#[derive(Clone, Copy)]
+struct SendPtr(*mut f32);
+unsafe impl Send for SendPtr {}
+unsafe impl Sync for SendPtr {}
+
+/// Splits N into blocks of weight rows, a multiple of NR, small enough for L2 and numerous
+/// enough to keep every thread busy.
+fn block_rows(n: usize, k: usize, elem_bytes: usize) -> usize {
+    let threads = rayon::current_num_threads().max(1);
+    let by_cache = (BLOCK_BYTES / (k * elem_bytes).clamp(1, KC_BYTES)).max(NR);
+    let by_threads = n.div_ceil(4 * threads).max(NR);
+    let rows = by_cache.min(by_threads);
+    rows.div_ceil(NR) * NR
+}
+
+/// `y (m × n) = x (m × k) · wᵀ`, `w` is (n × k) f32, all row-major; `bias` (n) is added.
+pub fn matmul_f32(x: &[f32], w: &[f32], bias: Option<&[f32]>, y: &mut [f32], m: usize, n: usize, k: usize) {
+    matmul_f32_with(Backend::detect_f32(), x, w, bias, y, m, n, k)
+}
+
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_f32_with(
+    backend: Backend,
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    y: &mut [f32],
+    m: usize,
+    n: usize,
+    k: usize,
+) {
+    check(x.len(), w.len(), bias.map(<[f32]>::len), y.len(), m, n, k);
+    let rows = block_rows(n, k, 4);
+    let out = SendPtr(y.as_mut_ptr());
+    (0..n.div_ceil(rows)).into_par_iter().for_each(|block| {
+        let out = out;
+        let n0 = block * rows;
+        let n1 = (n0 + rows).min(n);
+        // SAFETY: every block writes only its own columns n0..n1 of y.
+        unsafe {
+            match backend {
+                #[cfg(target_arch = "x86_64")]
+                Backend::Avx512 => avx512::block_f32(x, w, out.0, m, n, k, n0, n1),
+                _ => scalar_block(x, w, out.0, m, n, k, n0, n1, |v: &f32| *v),
+            }
+        }
+    });
+    add_bias(y, bias, n);
+}
+
+/// `y (m × n) = x (m × k) · wᵀ` with `w` (n × k) bf16: `x` is rounded to bf16 (nearest even),
+/// products are summed in f32. `bias` (n, f32) is added in f32.
+pub fn matmul_bf16(x: &[f32], w: &[bf16], bias: Option<&[f32]>, y: &mut [f32], m: usize, n: usize, k: usize) {
+    matmul_bf16_with(Backend::detect_bf16(), x, w, bias, y, m, n, k)
+}
+
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_bf16_with(
+    backend: Backend,
+    x: &[f32],
+    w: &[bf16],
+    bias: Option<&[f32]>,
+    y: &mut [f32],
+    m: usize,
+    n: usize,
+    k: usize,
+) {
+    check(x.len(), w.len(), bias.map(<[f32]>::len), y.len(), m, n, k);
+    let xb = to_bf16(x);
+    let rows = block_rows(n, k, 2);
+    let out = SendPtr(y.as_mut_ptr());
+    (0..n.div_ceil(rows)).into_par_iter().for_each(|block| {
+        let out = out;
+        let n0 = block * rows;
+        let n1 = (n0 + rows).min(n);
+        // SAFETY: every block writes only its own columns n0..n1 of y.
+        unsafe {
+            match backend {
+                #[cfg(target_arch = "x86_64")]
+                Backend::Avx512 => avx512::block_bf16(&xb, w, out.0, m, n, k, n0, n1),
+                _ => scalar_block(&xb, w, out.0, m, n, k, n0, n1, |v: &bf16| v.to_f32()),
+            }
+        }
+    });
+    add_bias(y, bias, n);
+}
+
+/// Rounds activations to bf16 (round to nearest even, as `vcvtne2ps2bf16` and torch do).
+pub fn to_bf16(x: &[f32]) -> Vec<bf16> {
+    const CHUNK: usize = 1 << 16;
+    let mut out = vec![bf16::ZERO; x.len()];
+    out.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(o, i)| {
+        for (o, &i) in o.iter_mut().zip(i) {
+            *o = bf16::from_f32(i);
+        }
+    });
+    out
+}
+
+fn check(x: usize, w: usize, bias: Option<usize>, y: usize, m: usize, n: usize, k: usize) {
+    assert_eq!(x, m * k, "activations are not m × k");
+    assert_eq!(w, n * k, "weights are not n × k");
+    assert_eq!(y, m * n, "output is not m × n");
+    if let Some(b) = bias {
+        assert_eq!(b, n, "bias is not n long");
+    }
+}
+
+fn add_bias(y: &mut [f32], bias: Option<&[f32]>, n: usize) {
+    if let Some(bias) = bias {
+        for row in y.chunks_exact_mut(n) {
+            for (v, b) in row.iter_mut().zip(bias) {
+                *v += b;
+            }
+        }
+    }
+}
+
+/// Portable fallback: the same f32 sums, one output at a time.
+#[allow(clippy::too_many_arguments)]
+unsafe fn scalar_block<T>(
+    x: &[T],
+    w: &[T],
+    y: *mut f32,
+    m: usize,
+    n: usize,
+    k: usize,
+    n0: usize,
+    n1: usize,
+    to_f32: impl Fn(&T) -> f32,
+) {
+    for i in 0..m {
+        let xr = &x[i * k..(i + 1) * k];
+        for j in n0..n1 {
+            let wr = &w[j * k..(j + 1) * k];
+            let mut acc = 0.0f32;
+            for (a, b) in xr.iter().zip(wr) {
+                acc += to_f32(a) * to_f32(b);
+            }
+            *y.add(i * n + j) = acc;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    use half::bf16;
+
+    use super::{MR, NR};
+
+    /// Sums each of four vectors' 16 lanes: `[Σa, Σb, Σc, Σd]`.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    unsafe fn reduce4(a: __m512, b: __m512, c: __m512, d: __m512) -> __m128 {
+        let ab = _mm512_add_ps(_mm512_unpacklo_ps(a, b), _mm512_unpackhi_ps(a, b));
+        let cd = _mm512_add_ps(_mm512_unpacklo_ps(c, d), _mm512_unpackhi_ps(c, d));
+        let abcd = _mm512_add_ps(
+            _mm512_castpd_ps(_mm512_unpacklo_pd(_mm512_castps_pd(ab), _mm512_castps_pd(cd))),
+            _mm512_castpd_ps(_mm512_unpackhi_pd(_mm512_castps_pd(ab), _mm512_castps_pd(cd))),
+        );
+        let half = _mm256_add_ps(_mm512_castps512_ps256(abcd), _mm512_extractf32x8_ps::<1>(abcd));
+        _mm_add_ps(_mm256_castps256_ps128(half), _mm256_extractf128_ps::<1>(half))
+    }
+
+    /// Writes the `rows × cols` corner of a tile's sums (`acc[r][c]`) to y.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    unsafe fn store_tile<const R: usize, const C: usize>(acc: &[[__m512; NR]; MR], y: *mut f32, ldy: usize, add: bool) {
+        let zero = _mm512_setzero_ps();
+        for r in 0..R {
+            let pick = |c: usize| if c < C { acc[r][c] } else { zero };
+            let sums = reduce4(pick(0), pick(1), pick(2), pick(3));
+            let mut lanes = [0.0f32; 4];
+            _mm_storeu_ps(lanes.as_mut_ptr(), sums);
+            for (c, &v) in lanes.iter().enumerate().take(C) {
+                let out = y.add(r * ldy + c);
+                *out = if add { *out + v } else { v };
+            }
+        }
+    }
+
+    macro_rules! dispatch_tile {
+        ($kernel:ident, $r:expr, $c:expr, $($args:expr),*) => {
+            match ($r, $c) {
+                (4, 4) => $kernel::<4, 4>($($args),*),
+                (4, 3) => $kernel::<4, 3>($($args),*),
+                (4, 2) => $kernel::<4, 2>($($args),*),
+                (4, 1) => $kernel::<4, 1>($($args),*),
+                (3, 4) => $kernel::<3, 4>($($args),*),
+                (3, 3) => $kernel::<3, 3>($($args),*),
+                (3, 2) => $kernel::<3, 2>($($args),*),
+                (3, 1) => $kernel::<3, 1>($($args),*),
+                (2, 4) => $kernel::<2, 4>($($args),*),
+                (2, 3) => $kernel::<2, 3>($($args),*),
+                (2, 2) => $kernel::<2, 2>($($args),*),
+                (2, 1) => $kernel::<2, 1>($($args),*),
+                (1, 4) => $kernel::<1, 4>($($args),*),
+                (1, 3) => $kernel::<1, 3>($($args),*),
+                (1, 2) => $kernel::<1, 2>($($args),*),
+                (1, 1) => $kernel::<1, 1>($($args),*),
+                _ => unreachable!("tile larger than {MR} × {NR}"),
+            }
+        };
+    }
+
+    /// One R × C tile of f32 dot products over the full K.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    unsafe fn tile_f32<const R: usize, const C: usize>(x: *const f32, w: *const f32, y: *mut f32, k: usize, ld: usize, ldy: usize, add: bool) {
+        let mut acc = [[_mm512_setzero_ps(); NR]; MR];
+        let full = k / 16 * 16;
+        let mut p = 0;
+        while p < full {
+            let mut wv = [_mm512_setzero_ps(); NR];
+            for c in 0..C {
+                wv[c] = _mm512_loadu_ps(w.add(c * ld + p));
+            }
+            for r in 0..R {
+                let xv = _mm512_loadu_ps(x.add(r * ld + p));
+                for c in 0..C {
+                    acc[r][c] = _mm512_fmadd_ps(xv, wv[c], acc[r][c]);
+                }
+            }
+            p += 16;
+        }
+        if p < k {
+            let mask: __mmask16 = (1u32 << (k - p)) as u16 - 1;
+            let mut wv = [_mm512_setzero_ps(); NR];
+            for c in 0..C {
+                wv[c] = _mm512_maskz_loadu_ps(mask, w.add(c * ld + p));
+            }
+            for r in 0..R {
+                let xv = _mm512_maskz_loadu_ps(mask, x.add(r * ld + p));
+                for c in 0..C {
+                    acc[r][c] = _mm512_fmadd_ps(xv, wv[c], acc[r][c]);
+                }
+            }
+        }
+        store_tile::<R, C>(&acc, y, ldy, add);
+    }
+
+    /// One R × C tile of bf16 dot products (`vdpbf16ps`) over the full K, f32 sums.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512bf16")]
+    unsafe fn tile_bf16<const R: usize, const C: usize>(x: *const u16, w: *const u16, y: *mut f32, k: usize, ld: usize, ldy: usize, add: bool) {
+        let mut acc = [[_mm512_setzero_ps(); NR]; MR];
+        let full = k / 32 * 32;
+        let mut p = 0;
+        let zero = _mm512_setzero_si512();
+        while p < full {
+            let mut wv = [zero; NR];
+            for c in 0..C {
+                wv[c] = _mm512_loadu_si512(w.add(c * ld + p) as *const _);
+            }
+            for r in 0..R {
+                let xv: __m512bh = std::mem::transmute(_mm512_loadu_si512(x.add(r * ld + p) as *const _));
+                for c in 0..C {
+                    acc[r][c] = _mm512_dpbf16_ps(acc[r][c], xv, std::mem::transmute::<__m512i, __m512bh>(wv[c]));
+                }
+            }
+            p += 32;
+        }
+        if p < k {
+            let mask: __mmask32 = ((1u64 << (k - p)) - 1) as u32;
+            let mut wv = [zero; NR];
+            for c in 0..C {
+                wv[c] = _mm512_maskz_loadu_epi16(mask, w.add(c * ld + p) as *const i16);
+            }
+            for r in 0..R {
+                let xv: __m512bh = std::mem::transmute(_mm512_maskz_loadu_epi16(mask, x.add(r * ld + p) as *const i16));
+                for c in 0..C {
+                    acc[r][c] = _mm512_dpbf16_ps(acc[r][c], xv, std::mem::transmute::<__m512i, __m512bh>(wv[c]));
+                }
+            }
+        }
+        store_tile::<R, C>(&acc, y, ldy, add);
+    }
+
+    /// Output columns n0..n1 (weight rows) of every activation row. K is cut into slices of
+    /// `kc` so that an activation tile stays in L1 while the block's weight rows (in L2) pass
+    /// it; each slice's sums are added to y.
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn block_f32(x: &[f32], w: &[f32], y: *mut f32, m: usize, n: usize, k: usize, n0: usize, n1: usize) {
+        let (x, w) = (x.as_ptr(), w.as_ptr());
+        let kc = super::KC_BYTES / 4;
+        for k0 in (0..k).step_by(kc) {
+            let kl = kc.min(k - k0);
+            for i in (0..m).step_by(MR) {
+                let r = MR.min(m - i);
+                for j in (n0..n1).step_by(NR) {
+                    let c = NR.min(n1 - j);
+                    dispatch_tile!(tile_f32, r, c, x.add(i * k + k0), w.add(j * k + k0), y.add(i * n + j), kl, k, n, k0 > 0);
+                }
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn block_bf16(x: &[bf16], w: &[bf16], y: *mut f32, m: usize, n: usize, k: usize, n0: usize, n1: usize) {
+        let (x, w) = (x.as_ptr() as *const u16, w.as_ptr() as *const u16);
+        let kc = super::KC_BYTES / 2;
+        for k0 in (0..k).step_by(kc) {
+            let kl = kc.min(k - k0);
+            for i in (0..m).step_by(MR) {
+                let r = MR.min(m - i);
+                for j in (n0..n1).step_by(NR) {
+                    let c = NR.min(n1 - j);
+                    dispatch_tile!(tile_bf16, r, c, x.add(i * k + k0), w.add(j * k + k0), y.add(i * n + j), kl, k, n, k0 > 0);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// xorshift: deterministic values in [-1, 1).
+    fn values(len: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        (0..len)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// Straightforward triple loop in f64.
+    fn reference(x: &[f64], w: &[f64], bias: Option<&[f32]>, m: usize, n: usize, k: usize) -> Vec<f64> {
+        let mut y = vec![0.0; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                let mut acc = bias.map_or(0.0, |b| b[j] as f64);
+                for p in 0..k {
+                    acc += x[i * k + p] * w[j * k + p];
+                }
+                y[i * n + j] = acc;
+            }
+        }
+        y
+    }
+
+    const SHAPES: &[(usize, usize, usize)] = &[
+        (1, 1, 1),
+        (1, 7, 3),
+        (3, 5, 17),
+        (4, 4, 16),
+        (4, 4, 32),
+        (5, 9, 31),
+        (7, 13, 33),
+        (13, 37, 65),
+        (50, 33, 100),
+        (9, 130, 588),
+        (17, 64, 1031),
+        (2, 300, 4304),
+    ];
+
+    fn max_err(got: &[f32], want: &[f64], k: usize) -> f64 {
+        // f32 summation of k products of magnitude ≤ 1 errs by at most ~k·ε·Σ|terms|: scale
+        // the tolerance with k. A wrong index or a missed tail errs by O(1).
+        let scale = k as f64;
+        got.iter().zip(want).map(|(&g, &r)| (g as f64 - r).abs() / scale).fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn f32_kernels_match_the_triple_loop() {
+        for &(m, n, k) in SHAPES {
+            let x = values(m * k, 1 + m as u64);
+            let w = values(n * k, 2 + n as u64);
+            let bias = values(n, 3);
+            let want = reference(
+                &x.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+                &w.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+                Some(&bias),
+                m,
+                n,
+                k,
+            );
+            for backend in [Backend::Scalar, Backend::detect_f32()] {
+                let mut y = vec![f32::NAN; m * n];
+                matmul_f32_with(backend, &x, &w, Some(&bias), &mut y, m, n, k);
+                let err = max_err(&y, &want, k);
+                assert!(err < 1e-6, "{backend:?} f32 ({m}, {n}, {k}): scaled error {err}");
+            }
+        }
+    }
+
+    #[test]
+    fn bf16_kernels_match_the_triple_loop_on_rounded_inputs() {
+        for &(m, n, k) in SHAPES {
+            let x = values(m * k, 11 + k as u64);
+            let w: Vec<bf16> = values(n * k, 12 + m as u64).into_iter().map(bf16::from_f32).collect();
+            // The kernel rounds x to bf16; products of two bf16 are exact in f32, so only the
+            // f32 summation differs from the f64 reference.
+            let xr: Vec<f64> = x.iter().map(|&v| bf16::from_f32(v).to_f64()).collect();
+            let wr: Vec<f64> = w.iter().map(|v| v.to_f64()).collect();
+            let want = reference(&xr, &wr, None, m, n, k);
+            for backend in [Backend::Scalar, Backend::detect_bf16()] {
+                let mut y = vec![f32::NAN; m * n];
+                matmul_bf16_with(backend, &x, &w, None, &mut y, m, n, k);
+                let err = max_err(&y, &want, k);
+                assert!(err < 1e-6, "{backend:?} bf16 ({m}, {n}, {k}): scaled error {err}");
+            }
+        }
+    }
+
+    #[test]
+    fn bf16_rounding_is_nearest_even() {
+        // 1 + 2^-8 lies halfway between two bf16 values: ties go to the even mantissa (1.0).
+        let x = [1.0 + 1.0 / 256.0, 1.0 + 3.0 / 256.0, -2.5];
+        let b = to_bf16(&x);
+        assert_eq!(b[0].to_f32(), 1.0);
+        assert_eq!(b[1].to_f32(), 1.0 + 4.0 / 256.0);
+        assert_eq!(b[2].to_f32(), -2.5);
+    }
+}
