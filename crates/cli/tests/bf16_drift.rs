@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// Measured max |bf16 − f32| on this fixture was ≈ 0.02 (see the report of the bf16 kernel);
+/// Measured max |bf16 − f32| on this fixture: 4.2e-3 (max |action| 4.6), vdpbf16ps kernel;
 /// the bound leaves room for a different summation order, not for a broken kernel (which
 /// moves actions by O(1)).
 const BOUND: f32 = 0.1;
