@@ -184,8 +184,9 @@ fn one_run(model: &Pi05, inputs: &RawInputs, noise: &candle_core::Tensor, on_fir
     };
 
     let capture = sample.attention.context("the capture step was not captured")?;
-    let weights = capture.step(step).context("capture step missing")?;
-    let shape = CaptureShape { layers: capture.layers, heads: capture.heads, actions: capture.queries, keys: capture.keys };
+    // The decision reads only the action-key block, which the capture keeps apart.
+    let weights = capture.action_step(step).context("capture step missing")?;
+    let shape = CaptureShape { layers: capture.layers, heads: capture.heads, actions: capture.queries, keys: capture.queries };
     let started = Instant::now();
     let estimate = autohorizon_from_capture(weights, shape, &config)?;
     let horizon = ms(started);

@@ -352,6 +352,7 @@ mod tests {
         let (p, prefix) = (6, 10);
         let keys = prefix + p;
         let weights: Vec<f32> = (0..2 * 2 * p * keys).map(|i| ((i % 7) as f32 + 0.5) / 100.0).collect();
+        let action_weights = weights.chunks_exact(keys).flat_map(|row| row[prefix..].to_vec()).collect();
         let capture = AttentionCapture {
             steps: vec![2],
             layers: 2,
@@ -359,6 +360,7 @@ mod tests {
             queries: p,
             keys,
             weights,
+            action_weights,
             layout: KeyLayout {
                 logical_prefix_len: prefix,
                 kept: (0..prefix).collect(),

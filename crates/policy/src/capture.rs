@@ -81,6 +81,10 @@ pub struct AttentionCapture {
     pub queries: usize,
     pub keys: usize,
     pub weights: Vec<f32>,
+    /// The action-key columns alone, (steps, layers, heads, chunk, chunk), copied while the
+    /// rows were hot: the horizon decision reads only these, and gathering them afterwards
+    /// from the full-size capture (~30 MB per step) costs milliseconds of cache misses.
+    pub action_weights: Vec<f32>,
     pub layout: KeyLayout,
 }
 
@@ -94,6 +98,13 @@ impl AttentionCapture {
         let index = self.steps.iter().position(|&s| s == step)?;
         let block = self.layers * self.heads * self.queries * self.keys;
         Some(&self.weights[index * block..(index + 1) * block])
+    }
+
+    /// The (layers, heads, chunk, chunk) action self-attention block of one captured step.
+    pub fn action_step(&self, step: usize) -> Option<&[f32]> {
+        let index = self.steps.iter().position(|&s| s == step)?;
+        let block = self.layers * self.heads * self.queries * self.queries;
+        Some(&self.action_weights[index * block..(index + 1) * block])
     }
 }
 
@@ -185,8 +196,14 @@ impl AttentionObserver for StepObserver<'_> {
     }
 }
 
-/// Spreads one step's per-layer weights (heads, chunk, kept + chunk) over the logical keys.
-pub(crate) fn scatter_step(per_layer: &[Tensor], layout: &KeyLayout, out: &mut Vec<f32>) -> Result<()> {
+/// Spreads one step's per-layer weights (heads, chunk, kept + chunk) over the logical keys,
+/// and keeps the action-key columns apart in `actions_out`.
+pub(crate) fn scatter_step(
+    per_layer: &[Tensor],
+    layout: &KeyLayout,
+    out: &mut Vec<f32>,
+    actions_out: &mut Vec<f32>,
+) -> Result<()> {
     let logical_keys = layout.logical_prefix_len;
     for layer in per_layer {
         let (heads, queries, kept_plus_chunk) = layer.dims3()?;
@@ -200,6 +217,7 @@ pub(crate) fn scatter_step(per_layer: &[Tensor], layout: &KeyLayout, out: &mut V
                 logical[slot] = row[j];
             }
             logical[logical_keys..].copy_from_slice(&row[layout.kept_len()..]);
+            actions_out.extend_from_slice(&row[layout.kept_len()..]);
         }
     }
     Ok(())

@@ -229,10 +229,11 @@ impl ChunkPolicy for RobotPolicy {
     }
 }
 
-/// The (layers, heads, chunk, keys) block of one captured step, as the horizon crate takes it.
+/// One captured step as the horizon crate takes it: the (layers, heads, chunk, chunk) action
+/// self-attention block — the only part Alg. 1 reads.
 pub fn horizon_attention(capture: &AttentionCapture, step: usize) -> Result<Attention> {
     let weights = capture
-        .step(step)
+        .action_step(step)
         .ok_or_else(|| PolicyError::Input(format!("denoising step {step} was not captured")))?;
     Ok(Attention::Capture {
         weights: weights.to_vec(),
@@ -240,7 +241,7 @@ pub fn horizon_attention(capture: &AttentionCapture, step: usize) -> Result<Atte
             layers: capture.layers,
             heads: capture.heads,
             actions: capture.queries,
-            keys: capture.keys,
+            keys: capture.queries,
         },
     })
 }

@@ -98,6 +98,7 @@ impl Pi05 {
         let mut x_t = noise.to_dtype(DType::F32)?;
         let mut captured_steps = Vec::new();
         let mut weights = Vec::new();
+        let mut action_weights = Vec::new();
         for step in 0..steps {
             let t = (1.0 + step as f64 * dt) as f32;
             let capture = options.capture.contains(step);
@@ -109,7 +110,7 @@ impl Pi05 {
                 };
                 let v_t = self.velocity(prefix, &x_t, t, &mut observer)?;
                 if let Some(recorded) = observer.recorded {
-                    scatter_step(&recorded, &prefix.layout, &mut weights)?;
+                    scatter_step(&recorded, &prefix.layout, &mut weights, &mut action_weights)?;
                     captured_steps.push(step);
                 }
                 v_t
@@ -125,6 +126,7 @@ impl Pi05 {
             queries: self.cfg.chunk_size,
             keys: prefix.layout.logical_prefix_len + self.cfg.chunk_size,
             weights,
+            action_weights,
             layout: prefix.layout.clone(),
         });
         Ok(Sample { actions: x_t, attention })

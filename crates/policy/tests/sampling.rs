@@ -43,6 +43,11 @@ fn selected_steps_are_captured_and_rows_are_distributions() {
     let capture = sample.attention.unwrap();
     assert_eq!(capture.steps, vec![2, 7]);
     assert_eq!(capture.shape(), [2, 2, 4, 10, 3 * 16 + 12 + 10]);
+    // The action block kept for the horizon decision is exactly the last 10 keys of each row.
+    for step in [2, 7] {
+        let rows: Vec<f32> = capture.step(step).unwrap().chunks_exact(capture.keys).flat_map(|r| r[60..].to_vec()).collect();
+        assert_eq!(capture.action_step(step).unwrap(), rows.as_slice());
+    }
     for row in capture.weights.chunks_exact(capture.keys) {
         let total: f32 = row.iter().sum();
         assert!((total - 1.0).abs() < 1e-5, "row sums to {total}");
