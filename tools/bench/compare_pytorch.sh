@@ -19,12 +19,15 @@ mkdir -p "$OUT_DIR"
 cargo build --release -q -p vla-cli --manifest-path "$ROOT/Cargo.toml"
 VLA="${CARGO_TARGET_DIR:-$ROOT/target}/release/vla"
 
+# REUSE=1 keeps the JSON of runs already in $OUT_DIR (e.g. to redo one failed engine).
 for p in f32 bf16; do
+    [ "${REUSE:-0}" = 1 ] && [ -s "$OUT_DIR/vla_$p.json" ] && continue
     echo "vla bench --precision $p …" >&2
     "$VLA" bench --model "$FIXTURE/checkpoint" --inputs "$FIXTURE/reference.safetensors" \
         --precision "$p" --runs "$RUNS" --warmup 1 --json > "$OUT_DIR/vla_$p.json"
 done
 for d in float32 bfloat16; do
+    [ "${REUSE:-0}" = 1 ] && [ -s "$OUT_DIR/torch_$d.json" ] && continue
     echo "bench_pytorch.py --dtype $d …" >&2
     "$PY" "$ROOT/tools/reference/bench_pytorch.py" "$FIXTURE" --dtype "$d" --runs "$RUNS" --warmup 1 \
         | tail -n 1 > "$OUT_DIR/torch_$d.json"

@@ -231,8 +231,11 @@ def build_policy(config: PI05Config, arch: dict, low_mem: bool = False) -> PI05P
         emb.embed_scale = torch.tensor(emb.scalar_embed_scale, dtype=torch.float32)
         hd = arch["vlm"]["head_dim"]
         ref_inv = 1.0 / (10000.0 ** (torch.arange(0, hd, 2, dtype=torch.int64).to(torch.float32) / hd))
-        for rot in (pwe.paligemma.model.language_model.rotary_emb, pwe.gemma_expert.model.rotary_emb):
-            assert rot.inv_freq.dtype == torch.float32 and torch.equal(rot.inv_freq, ref_inv), "rotary buffer"
+        # lerobot's bfloat16 mode casts the whole model, rotary buffers included: only the
+        # float32 build must keep them exactly as an f32 recomputation gives them.
+        if config.dtype == "float32":
+            for rot in (pwe.paligemma.model.language_model.rotary_emb, pwe.gemma_expert.model.rotary_emb):
+                assert rot.inv_freq.dtype == torch.float32 and torch.equal(rot.inv_freq, ref_inv), "rotary buffer"
     check_built_sizes(policy.model, arch)
     policy.eval()
     return policy

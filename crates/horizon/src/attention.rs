@@ -114,17 +114,22 @@ pub fn reduce_capture(capture: &[f32], shape: CaptureShape) -> Result<Vec<f64>, 
     let mut summed = vec![0.0f64; p * p];
     for layer in 0..shape.layers {
         for head in 0..shape.heads {
+            let block_start = (layer * shape.heads + head) * p * shape.keys;
+            let block = &capture[block_start..block_start + p * shape.keys];
+            let action_keys = |query: usize| &block[query * shape.keys + first_action_key..(query + 1) * shape.keys];
+            // Validate the block with a branch-free scan first, so the accumulation below
+            // stays a tight loop; only a bad block pays for locating the bad weight.
+            let all_valid = (0..p).all(|q| action_keys(q).iter().fold(true, |ok, &w| ok & (w.is_finite() & (w >= 0.0))));
+            if !all_valid {
+                for query in 0..p {
+                    for (j, &w) in action_keys(query).iter().enumerate() {
+                        check_weight(w, || WeightLocation::Capture { layer, head, query, key: first_action_key + j })?;
+                    }
+                }
+            }
             for query in 0..p {
-                let row_start = ((layer * shape.heads + head) * p + query) * shape.keys;
-                let action_keys = &capture[row_start + first_action_key..row_start + shape.keys];
                 let out = &mut summed[query * p..(query + 1) * p];
-                for (j, (&w, acc)) in action_keys.iter().zip(out.iter_mut()).enumerate() {
-                    check_weight(w, || WeightLocation::Capture {
-                        layer,
-                        head,
-                        query,
-                        key: first_action_key + j,
-                    })?;
+                for (&w, acc) in action_keys(query).iter().zip(out.iter_mut()) {
                     *acc += f64::from(w);
                 }
             }
