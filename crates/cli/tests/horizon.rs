@@ -1,6 +1,8 @@
 //! `vla horizon` on .npy files: the hand-worked matrices of crates/horizon/tests/alg_hand.rs,
 //! given as a reduced p×p matrix and as a (layers, heads, p, keys) capture.
 
+mod common;
+
 use std::path::Path;
 use std::process::Command;
 
@@ -16,20 +18,7 @@ const TIED: [f64; 25] = [
 ];
 
 fn write_npy(path: &Path, descr: &str, shape: &[usize], body: Vec<u8>) {
-    let shape_text = match shape {
-        [n] => format!("({n},)"),
-        dims => format!("({})", dims.iter().map(usize::to_string).collect::<Vec<_>>().join(", ")),
-    };
-    let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_text}, }}");
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
-    bytes.extend((header.len() as u16).to_le_bytes());
-    bytes.extend(header.as_bytes());
-    bytes.extend(body);
-    std::fs::write(path, bytes).unwrap();
+    std::fs::write(path, common::npy(descr, shape, body)).unwrap();
 }
 
 fn vla(args: &[&str]) -> (bool, String, String) {

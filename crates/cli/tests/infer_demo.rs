@@ -3,8 +3,12 @@
 //! Hugging Face hub cache built in a temp dir. Nothing here reaches the network: every run
 //! gets an unreachable `HF_ENDPOINT`, and the hub tests run offline or against that address.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
+
+use common::npy_f32;
 
 fn demo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../weights/demo")
@@ -187,19 +191,4 @@ fn hub_cache_missing_the_weights_is_not_a_checkpoint() {
     let (code, _, stderr) = infer("lerobot/pi05_demo", &[], &[("HF_HOME", hf_home), ("HF_HUB_OFFLINE", "1")]);
     assert_eq!(code, Some(1));
     assert!(stderr.contains("not in the local cache") && stderr.contains("(cached snapshot lacks model.safetensors)"), "{stderr}");
-}
-
-/// A little-endian f32 .npy file.
-fn npy_f32(shape: &[usize], data: &[f32]) -> Vec<u8> {
-    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({}), }}", dims.join(", "));
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    out.extend(data.iter().flat_map(|v| v.to_le_bytes()));
-    out
 }

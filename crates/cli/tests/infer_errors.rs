@@ -1,8 +1,12 @@
 //! `vla infer` on bad input: a non-zero exit and one `error: …` line on stderr that says what
 //! is wrong — no panic, no backtrace. Runs the committed demo checkpoint (weights/demo).
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
+
+use common::npy_f32;
 
 fn demo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../weights/demo")
@@ -181,20 +185,4 @@ fn noise_npy_with_wrong_shape() {
     std::fs::write(&path, npy_f32(&[50, 7], &vec![0.0; 350])).unwrap();
     let line = fails(&["--image", &example(), "--prompt", "pick", "--state", STATE, "--noise", path.to_str().unwrap()]);
     assert!(line.contains("noise has shape [50, 7]") && line.contains("expected (50, 32)"), "{line}");
-}
-
-/// A little-endian f32 .npy file.
-fn npy_f32(shape: &[usize], data: &[f32]) -> Vec<u8> {
-    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
-    let tuple = if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {tuple}, }}");
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    out.extend(data.iter().flat_map(|v| v.to_le_bytes()));
-    out
 }
