@@ -103,22 +103,29 @@ pub fn matmul_f32_with(
     k: usize,
 ) {
     check(x.len(), w.len(), bias.map(<[f32]>::len), y.len(), m, n, k);
-    let rows = block_rows(n, k, 4);
-    let out = SendPtr(y.as_mut_ptr());
-    (0..n.div_ceil(rows)).into_par_iter().for_each(|block| {
-        let out = out;
-        let n0 = block * rows;
-        let n1 = (n0 + rows).min(n);
-        // SAFETY: every block writes only its own columns n0..n1 of y.
+    for_each_column_block(y, n, k, 4, |out, n0, n1| {
+        // SAFETY: `out` is y, and this block writes only its own columns n0..n1.
         unsafe {
             match backend {
                 #[cfg(target_arch = "x86_64")]
-                Backend::Avx512 => avx512::block_f32(x, w, out.0, m, n, k, n0, n1),
-                _ => scalar_block(x, w, out.0, m, n, k, n0, n1, |v: &f32| *v),
+                Backend::Avx512 => avx512::block_f32(x, w, out, m, n, k, n0, n1),
+                _ => scalar_block(x, w, out, m, n, k, n0, n1, |v: &f32| *v),
             }
         }
     });
     add_bias(y, bias, n);
+}
+
+/// Splits y's columns (weight rows) into L2-sized blocks of `weight_bytes`-wide elements and
+/// runs `block(y_ptr, n0, n1)` for each on rayon's pool.
+fn for_each_column_block(y: &mut [f32], n: usize, k: usize, weight_bytes: usize, block: impl Fn(*mut f32, usize, usize) + Sync) {
+    let rows = block_rows(n, k, weight_bytes);
+    let out = SendPtr(y.as_mut_ptr());
+    (0..n.div_ceil(rows)).into_par_iter().for_each(|index| {
+        let out = out;
+        let n0 = index * rows;
+        block(out.0, n0, (n0 + rows).min(n));
+    });
 }
 
 /// `y (m × n) = x (m × k) · wᵀ` with `w` (n × k) bf16: `x` is rounded to bf16 (nearest even),
@@ -140,18 +147,13 @@ pub fn matmul_bf16_with(
 ) {
     check(x.len(), w.len(), bias.map(<[f32]>::len), y.len(), m, n, k);
     let xb = to_bf16(x);
-    let rows = block_rows(n, k, 2);
-    let out = SendPtr(y.as_mut_ptr());
-    (0..n.div_ceil(rows)).into_par_iter().for_each(|block| {
-        let out = out;
-        let n0 = block * rows;
-        let n1 = (n0 + rows).min(n);
-        // SAFETY: every block writes only its own columns n0..n1 of y.
+    for_each_column_block(y, n, k, 2, |out, n0, n1| {
+        // SAFETY: `out` is y, and this block writes only its own columns n0..n1.
         unsafe {
             match backend {
                 #[cfg(target_arch = "x86_64")]
-                Backend::Avx512 => avx512::block_bf16(&xb, w, out.0, m, n, k, n0, n1),
-                _ => scalar_block(&xb, w, out.0, m, n, k, n0, n1, |v: &bf16| v.to_f32()),
+                Backend::Avx512 => avx512::block_bf16(&xb, w, out, m, n, k, n0, n1),
+                _ => scalar_block(&xb, w, out, m, n, k, n0, n1, |v: &bf16| v.to_f32()),
             }
         }
     });
