@@ -3,6 +3,9 @@
 //! expected key before the running max); a = ln2/ln5 = 0.4306765580733931
 //! (entropy of a half/half row at p = 5, normalised by ln 5).
 
+mod common;
+
+use common::TIED;
 use autohorizon::{autohorizon_from_matrix, AutoHorizonConfig, HorizonEstimate};
 
 fn cfg(quantile: f64, threshold: f64) -> AutoHorizonConfig {
@@ -25,16 +28,6 @@ fn assert_close(got: &[f64], want: &[f64]) {
 }
 
 const A: f64 = 0.430_676_558_073_393_1; // ln 2 / ln 5
-
-/// p = 5, entropies [0, 0, a, a, a]: a quantile that lands between tied values.
-#[rustfmt::skip]
-const TIED: [f32; 25] = [
-    1.0, 0.0, 0.0, 0.0, 0.0, // r0: μr 0,   H 0
-    0.0, 0.0, 1.0, 0.0, 0.0, // r1: μr 2,   H 0
-    0.0, 0.5, 0.5, 0.0, 0.0, // r2: μr 1.5, H a  (μ stays 2: running max)
-    0.0, 0.0, 0.0, 0.5, 0.5, // r3: μr 3.5, H a
-    0.0, 0.0, 0.0, 0.5, 0.5, // r4: μr 3.5, H a
-];
 
 #[test]
 fn defaults_are_the_papers() {

@@ -1,5 +1,7 @@
 //! The chunk runner with fake policies: re-plan timing, records, metrics.
 
+mod common;
+
 use std::collections::BTreeMap;
 
 use autohorizon::{
@@ -180,14 +182,7 @@ impl ChunkPolicy for AttentivePolicy {
     type Error = CameraError;
     fn predict(&mut self, _: &(), request: &ChunkRequest) -> Result<PredictedChunk, CameraError> {
         assert_eq!(request.capture_step, Some(2));
-        #[rustfmt::skip]
-        let tied = vec![
-            1.0, 0.0, 0.0, 0.0, 0.0,
-            0.0, 0.0, 1.0, 0.0, 0.0,
-            0.0, 0.5, 0.5, 0.0, 0.0,
-            0.0, 0.0, 0.0, 0.5, 0.5,
-            0.0, 0.0, 0.0, 0.5, 0.5,
-        ];
+        let tied = common::TIED.to_vec();
         Ok(
             PredictedChunk::new(vec![0.0, 1.0, 2.0, 3.0, 4.0], 5, 1).with_attention(
                 Attention::Reduced {

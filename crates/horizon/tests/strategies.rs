@@ -1,5 +1,7 @@
 //! The baselines and the AutoHorizon strategy on hand-made chunks.
 
+mod common;
+
 use std::collections::BTreeSet;
 
 use autohorizon::{
@@ -173,14 +175,7 @@ fn uncertainty_proxy_reports_missing_or_malformed_samples() {
 #[test]
 fn autohorizon_strategy_uses_the_captured_attention() {
     // The TIED matrix of tests/alg_hand.rs: N = 3 (worked out there).
-    #[rustfmt::skip]
-    let tied = vec![
-        1.0, 0.0, 0.0, 0.0, 0.0,
-        0.0, 0.0, 1.0, 0.0, 0.0,
-        0.0, 0.5, 0.5, 0.0, 0.0,
-        0.0, 0.0, 0.0, 0.5, 0.5,
-        0.0, 0.0, 0.0, 0.5, 0.5,
-    ];
+    let tied = common::TIED.to_vec();
     let mut s = AutoHorizon::default();
     assert_eq!(
         s.request(),
