@@ -24,8 +24,12 @@ fn main() {
     let noise = inputs.noise.clone().expect("reference inputs carry noise");
     let n_runs = runs(10);
     for precision in [Precision::F32, Precision::Bf16] {
-        let model = Pi05::load(&fixture.join("checkpoint"), precision, &device).expect("checkpoint");
-        let tag = format!("{}:{precision:?}", fixture.file_name().unwrap().to_string_lossy());
+        let model =
+            Pi05::load(&fixture.join("checkpoint"), precision, &device).expect("checkpoint");
+        let tag = format!(
+            "{}:{precision:?}",
+            fixture.file_name().unwrap().to_string_lossy()
+        );
         let s = time_ms(1, n_runs, || {
             model.embed_images(&inputs.prefix).unwrap();
         });
@@ -35,8 +39,15 @@ fn main() {
         });
         report(&format!("{tag} prefix (vision + LM)"), &s, "");
         let prefix = model.encode_prefix(&inputs.prefix).unwrap();
-        for (name, capture) in [("denoise", StepSelection::None), ("denoise + capture step 2", StepSelection::Steps(vec![2]))] {
-            let options = SampleOptions { num_steps: None, capture, intervention: None };
+        for (name, capture) in [
+            ("denoise", StepSelection::None),
+            ("denoise + capture step 2", StepSelection::Steps(vec![2])),
+        ] {
+            let options = SampleOptions {
+                num_steps: None,
+                capture,
+                intervention: None,
+            };
             let s = time_ms(1, n_runs, || {
                 model.sample(&prefix, &noise, &options).unwrap();
             });

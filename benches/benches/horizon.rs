@@ -11,8 +11,15 @@ use vla_benches::{report, runs};
 fn main() {
     let (layers, heads, p) = (18, 8, 50);
     let matrix = autohorizon::synthetic::radial_sink(p, 4.0, 0.5, 0.01).expect("synthetic matrix");
-    let capture: Vec<f32> = (0..layers * heads).flat_map(|_| matrix.iter().copied()).collect();
-    let shape = CaptureShape { layers, heads, actions: p, keys: p };
+    let capture: Vec<f32> = (0..layers * heads)
+        .flat_map(|_| matrix.iter().copied())
+        .collect();
+    let shape = CaptureShape {
+        layers,
+        heads,
+        actions: p,
+        keys: p,
+    };
     let config = AutoHorizonConfig::default();
     let mut samples = Vec::new();
     let mut evict = vec![0u8; 64 << 20];

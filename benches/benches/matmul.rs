@@ -1,5 +1,5 @@
-//! The linear layers' GEMM at π0.5's shapes: our AVX-512 f32 kernel, our AVX512-BF16 kernel
-//! and candle's matmul (the previous path), same inputs, one process.
+//! The linear layers' GEMM at π0.5's shapes: our AVX-512 f32 kernel, our AVX512-BF16 and AMX
+//! bf16 kernels and candle's matmul (the previous path), same inputs, one process.
 //!
 //!     CARGO_TARGET_DIR=/work/targets/perf cargo bench -p vla-benches --bench matmul
 //!
@@ -43,7 +43,12 @@ fn main() {
         ]);
     }
     let n_runs = runs(5);
-    println!("threads {} · f32 kernel {:?} · bf16 kernel {:?}", matmul::threads(), Backend::detect_f32(), Backend::detect_bf16());
+    println!(
+        "threads {} · f32 kernel {:?} · bf16 kernel {:?}",
+        matmul::threads(),
+        Backend::detect_f32(),
+        Backend::detect_bf16()
+    );
     for (label, m, n, k) in shapes {
         let x = values(m * k, 1);
         let w = values(n * k, 2);
@@ -59,10 +64,21 @@ fn main() {
             let _ = xt.matmul(&wt_t).unwrap();
         });
         report(&format!("{label} candle f32"), &s, &rate(&s));
-        let s = time_ms(1, n_runs, || matmul::matmul_f32(&x, &w, None, &mut y, m, n, k));
+        let s = time_ms(1, n_runs, || {
+            matmul::matmul_f32(&x, &w, None, &mut y, m, n, k)
+        });
         report(&format!("{label} ours f32"), &s, &rate(&s));
-        let s = time_ms(1, n_runs, || matmul::matmul_bf16(&x, &wb, None, &mut y, m, n, k));
-        report(&format!("{label} ours bf16"), &s, &rate(&s));
+        let vector = Backend::detect_bf16_vector();
+        let s = time_ms(1, n_runs, || {
+            matmul::matmul_bf16_with(vector, &x, &wb, None, &mut y, m, n, k)
+        });
+        report(&format!("{label} ours bf16 {vector:?}"), &s, &rate(&s));
+        if Backend::detect_bf16() == Backend::Amx {
+            let s = time_ms(1, n_runs, || {
+                matmul::matmul_bf16_with(Backend::Amx, &x, &wb, None, &mut y, m, n, k)
+            });
+            report(&format!("{label} ours bf16 Amx"), &s, &rate(&s));
+        }
         if m * n * k <= 50 * 4096 * 1024 {
             // candle's bf16 matmul widens both operands to f32 on every call.
             let xb = xt.to_dtype(DType::BF16).unwrap();

@@ -49,5 +49,9 @@ pub fn report(name: &str, samples: &[f64], extra: &str) {
 
 /// Runs from `VLA_BENCH_RUNS`, else `default`.
 pub fn runs(default: usize) -> usize {
-    std::env::var("VLA_BENCH_RUNS").ok().and_then(|v| v.parse().ok()).filter(|&n| n > 0).unwrap_or(default)
+    std::env::var("VLA_BENCH_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or(default)
 }

@@ -58,7 +58,14 @@ pub fn attend(
 
     let mut scores = Vec::with_capacity(blocks.len());
     for block in blocks {
-        scores.push(block_matmul(&q, &block.k.contiguous()?.t()?, b, kv_heads, group, lq)?);
+        scores.push(block_matmul(
+            &q,
+            &block.k.contiguous()?.t()?,
+            b,
+            kv_heads,
+            group,
+            lq,
+        )?);
     }
     let scores = (Tensor::cat(&scores, 3)? * scale)?;
     let total_keys = scores.dims()[3];

@@ -104,7 +104,9 @@ impl SelfAttention {
     ) -> Result<(Tensor, KvBlock)> {
         let (b, t, _) = x.dims3()?;
         let split = |y: Tensor, heads: usize| {
-            y.reshape((b, t, heads, self.head_dim))?.transpose(1, 2)?.contiguous()
+            y.reshape((b, t, heads, self.head_dim))?
+                .transpose(1, 2)?
+                .contiguous()
         };
         let q = rope.apply(&split(self.q_proj.forward(x)?, self.num_heads)?)?;
         let own = KvBlock {
@@ -130,8 +132,13 @@ pub struct DecoderLayer {
 
 impl DecoderLayer {
     /// `adaptive_cond_dim`: `Some(width)` for the action expert's adaRMSNorm layers.
-    pub fn load(cfg: &GemmaConfig, adaptive_cond_dim: Option<usize>, vb: VarBuilder) -> Result<Self> {
-        let norm = |name: &str| Norm::load(cfg.width, cfg.rms_norm_eps, adaptive_cond_dim, vb.pp(name));
+    pub fn load(
+        cfg: &GemmaConfig,
+        adaptive_cond_dim: Option<usize>,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        let norm =
+            |name: &str| Norm::load(cfg.width, cfg.rms_norm_eps, adaptive_cond_dim, vb.pp(name));
         Ok(Self {
             input_layernorm: norm("input_layernorm")?,
             self_attn: SelfAttention::load(cfg, vb.pp("self_attn"))?,
@@ -166,12 +173,25 @@ pub struct Decoder {
 }
 
 impl Decoder {
-    pub fn load(cfg: &GemmaConfig, adaptive_cond_dim: Option<usize>, vb: VarBuilder) -> Result<Self> {
+    pub fn load(
+        cfg: &GemmaConfig,
+        adaptive_cond_dim: Option<usize>,
+        vb: VarBuilder,
+    ) -> Result<Self> {
         let layers = (0..cfg.depth)
             .map(|i| DecoderLayer::load(cfg, adaptive_cond_dim, vb.pp("layers").pp(i)))
             .collect::<Result<Vec<_>>>()?;
-        let norm = Norm::load(cfg.width, cfg.rms_norm_eps, adaptive_cond_dim, vb.pp("norm"))?;
-        Ok(Self { layers, norm, cfg: cfg.clone() })
+        let norm = Norm::load(
+            cfg.width,
+            cfg.rms_norm_eps,
+            adaptive_cond_dim,
+            vb.pp("norm"),
+        )?;
+        Ok(Self {
+            layers,
+            norm,
+            cfg: cfg.clone(),
+        })
     }
 
     pub fn config(&self) -> &GemmaConfig {
@@ -191,7 +211,9 @@ impl Decoder {
                 let (b, t, _) = h.dims3()?;
                 let attn = &layer.self_attn;
                 let split = |y: Tensor| {
-                    y.reshape((b, t, attn.num_kv_heads, attn.head_dim))?.transpose(1, 2)?.contiguous()
+                    y.reshape((b, t, attn.num_kv_heads, attn.head_dim))?
+                        .transpose(1, 2)?
+                        .contiguous()
                 };
                 let kv = KvBlock {
                     k: rope.apply(&split(attn.k_proj.forward(&h)?)?)?,
@@ -226,7 +248,8 @@ impl Decoder {
         }
         let mut x = x.clone();
         for (i, (layer, context)) in self.layers.iter().zip(cache).enumerate() {
-            let (next, _) = layer.forward(&x, cond, rope, Some(context), |p| observer.observe(i, p))?;
+            let (next, _) =
+                layer.forward(&x, cond, rope, Some(context), |p| observer.observe(i, p))?;
             x = next;
         }
         Ok(self.norm.forward(&x, cond)?.0)

@@ -9,6 +9,8 @@
 //! Each file mirrors a part of the checkpoint: constructors take a `VarBuilder` positioned at the
 //! module's prefix, so `vb.pp("self_attn").pp("q_proj")` reads `…self_attn.q_proj.weight`.
 
+#[cfg(target_arch = "x86_64")]
+mod amx;
 pub mod attention;
 pub mod gemma;
 pub mod linear;

@@ -25,10 +25,16 @@ pub struct Linear {
 impl Linear {
     pub fn new(weight: Tensor, bias: Option<Tensor>) -> Self {
         // A bias is small: keep an f32 copy for the kernels (`None` if it cannot be read).
-        let bias_f32 = bias
-            .as_ref()
-            .and_then(|b| b.to_dtype(DType::F32).and_then(|b| b.flatten_all()?.to_vec1::<f32>()).ok());
-        Self { weight, bias, bias_f32 }
+        let bias_f32 = bias.as_ref().and_then(|b| {
+            b.to_dtype(DType::F32)
+                .and_then(|b| b.flatten_all()?.to_vec1::<f32>())
+                .ok()
+        });
+        Self {
+            weight,
+            bias,
+            bias_f32,
+        }
     }
 
     pub fn load(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Self> {
@@ -53,7 +59,10 @@ impl Linear {
     /// The CPU kernels' result for (rows × in_dim) f32 activations, or `None` when this
     /// layer is not for them (another device, an unsupported dtype, a strided weight).
     fn forward_cpu(&self, x2: &Tensor, rows: usize, in_dim: usize) -> Result<Option<Tensor>> {
-        if !x2.device().is_cpu() || x2.dtype() != DType::F32 || (self.bias.is_some() && self.bias_f32.is_none()) {
+        if !x2.device().is_cpu()
+            || x2.dtype() != DType::F32
+            || (self.bias.is_some() && self.bias_f32.is_none())
+        {
             return Ok(None);
         }
         // f32 with many rows (the prefix, the vision tower): candle's packed GEMM (the `gemm`
@@ -62,11 +71,16 @@ impl Linear {
             return Ok(None);
         }
         let (w_storage, w_layout) = self.weight.storage_and_layout();
-        let Some((w_start, w_end)) = w_layout.contiguous_offsets() else { return Ok(None) };
-        let Storage::Cpu(w_cpu) = &*w_storage else { return Ok(None) };
+        let Some((w_start, w_end)) = w_layout.contiguous_offsets() else {
+            return Ok(None);
+        };
+        let Storage::Cpu(w_cpu) = &*w_storage else {
+            return Ok(None);
+        };
         let x2 = x2.contiguous()?;
         let (x_storage, x_layout) = x2.storage_and_layout();
-        let (Storage::Cpu(CpuStorage::F32(x_all)), Some((x_start, x_end))) = (&*x_storage, x_layout.contiguous_offsets())
+        let (Storage::Cpu(CpuStorage::F32(x_all)), Some((x_start, x_end))) =
+            (&*x_storage, x_layout.contiguous_offsets())
         else {
             return Ok(None);
         };
@@ -75,7 +89,9 @@ impl Linear {
         let mut y = vec![0.0f32; rows * n];
         let bias = self.bias_f32.as_deref();
         match w_cpu {
-            CpuStorage::F32(w) => matmul::matmul_f32(x, &w[w_start..w_end], bias, &mut y, rows, n, in_dim),
+            CpuStorage::F32(w) => {
+                matmul::matmul_f32(x, &w[w_start..w_end], bias, &mut y, rows, n, in_dim)
+            }
             CpuStorage::BF16(w) => {
                 let w: &[bf16] = &w[w_start..w_end];
                 matmul::matmul_bf16(x, w, bias, &mut y, rows, n, in_dim)

@@ -13,8 +13,11 @@
 //! pool candle's own GEMM uses, so the two never oversubscribe the cores); a block is sized
 //! to stay in L2 while every activation tile streams past it.
 //!
+//! Where the CPU has AMX, bf16 calls of at least [`AMX_MIN_ROWS`] rows run on its tiles
+//! instead (`crate::amx`): same bf16 products, f32 sums, a different summation order.
+//!
 //! Without AVX-512 (or AVX512-BF16) at run time, a portable scalar kernel computes the same
-//! sums; [`Backend::detect`] says which one runs.
+//! sums; [`Backend::detect_f32`] / [`Backend::detect_bf16`] say which one runs.
 
 use half::bf16;
 use rayon::prelude::*;
@@ -22,6 +25,8 @@ use rayon::prelude::*;
 /// Which kernel a matmul call runs on this CPU.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Backend {
+    /// AMX tiles (`tdpbf16ps`), bf16 only.
+    Amx,
     Avx512,
     Scalar,
 }
@@ -36,8 +41,18 @@ impl Backend {
         Backend::Scalar
     }
 
-    /// The bf16 kernel: AVX-512F + AVX512-BF16 (`vdpbf16ps`) when the CPU has both.
+    /// The bf16 kernel: AMX tiles when the CPU and OS allow them, else AVX-512F +
+    /// AVX512-BF16 (`vdpbf16ps`) when the CPU has both.
     pub fn detect_bf16() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if crate::amx::available() {
+            return Backend::Amx;
+        }
+        Self::detect_bf16_vector()
+    }
+
+    /// The bf16 vector kernel, leaving AMX aside: for calls with too few rows for tiles.
+    pub fn detect_bf16_vector() -> Self {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512bw")
@@ -56,7 +71,13 @@ pub fn threads() -> usize {
 
 /// The kernel the linear layers run for f32 or bf16 weights on this CPU, for reports.
 pub fn kernel_name(bf16_weights: bool) -> &'static str {
-    match (bf16_weights, bf16_weights.then(Backend::detect_bf16).unwrap_or_else(Backend::detect_f32)) {
+    match (
+        bf16_weights,
+        bf16_weights
+            .then(Backend::detect_bf16)
+            .unwrap_or_else(Backend::detect_f32),
+    ) {
+        (_, Backend::Amx) => "amx-bf16-tdpbf16ps",
         (false, Backend::Avx512) => "avx512f-fma",
         (false, Backend::Scalar) => "scalar-f32",
         (true, Backend::Avx512) => "avx512bf16-vdpbf16ps",
@@ -87,7 +108,15 @@ fn block_rows(n: usize, k: usize, elem_bytes: usize) -> usize {
 }
 
 /// `y (m × n) = x (m × k) · wᵀ`, `w` is (n × k) f32, all row-major; `bias` (n) is added.
-pub fn matmul_f32(x: &[f32], w: &[f32], bias: Option<&[f32]>, y: &mut [f32], m: usize, n: usize, k: usize) {
+pub fn matmul_f32(
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    y: &mut [f32],
+    m: usize,
+    n: usize,
+    k: usize,
+) {
     matmul_f32_with(Backend::detect_f32(), x, w, bias, y, m, n, k)
 }
 
@@ -118,7 +147,13 @@ pub fn matmul_f32_with(
 
 /// Splits y's columns (weight rows) into L2-sized blocks of `weight_bytes`-wide elements and
 /// runs `block(y_ptr, n0, n1)` for each on rayon's pool.
-fn for_each_column_block(y: &mut [f32], n: usize, k: usize, weight_bytes: usize, block: impl Fn(*mut f32, usize, usize) + Sync) {
+fn for_each_column_block(
+    y: &mut [f32],
+    n: usize,
+    k: usize,
+    weight_bytes: usize,
+    block: impl Fn(*mut f32, usize, usize) + Sync,
+) {
     let rows = block_rows(n, k, weight_bytes);
     let out = SendPtr(y.as_mut_ptr());
     (0..n.div_ceil(rows)).into_par_iter().for_each(|index| {
@@ -128,10 +163,26 @@ fn for_each_column_block(y: &mut [f32], n: usize, k: usize, weight_bytes: usize,
     });
 }
 
+/// From this many rows on, bf16 layers run on AMX tiles where the CPU has them: below it the
+/// per-call repacking of the weights into tile order costs more than the tiles save.
+pub const AMX_MIN_ROWS: usize = 16;
+
 /// `y (m × n) = x (m × k) · wᵀ` with `w` (n × k) bf16: `x` is rounded to bf16 (nearest even),
 /// products are summed in f32. `bias` (n, f32) is added in f32.
-pub fn matmul_bf16(x: &[f32], w: &[bf16], bias: Option<&[f32]>, y: &mut [f32], m: usize, n: usize, k: usize) {
-    matmul_bf16_with(Backend::detect_bf16(), x, w, bias, y, m, n, k)
+pub fn matmul_bf16(
+    x: &[f32],
+    w: &[bf16],
+    bias: Option<&[f32]>,
+    y: &mut [f32],
+    m: usize,
+    n: usize,
+    k: usize,
+) {
+    let backend = match Backend::detect_bf16() {
+        Backend::Amx if m < AMX_MIN_ROWS => Backend::detect_bf16_vector(),
+        backend => backend,
+    };
+    matmul_bf16_with(backend, x, w, bias, y, m, n, k)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -146,6 +197,12 @@ pub fn matmul_bf16_with(
     k: usize,
 ) {
     check(x.len(), w.len(), bias.map(<[f32]>::len), y.len(), m, n, k);
+    #[cfg(target_arch = "x86_64")]
+    if backend == Backend::Amx {
+        amx_with_leftover_columns(x, w, y, m, n, k);
+        add_bias(y, bias, n);
+        return;
+    }
     let xb = to_bf16(x);
     for_each_column_block(y, n, k, 2, |out, n0, n1| {
         // SAFETY: `out` is y, and this block writes only its own columns n0..n1.
@@ -160,15 +217,46 @@ pub fn matmul_bf16_with(
     add_bias(y, bias, n);
 }
 
+/// AMX computes whole 16-column tiles; the last n % 16 columns (weight rows, contiguous at the
+/// end of w) go through the vector kernel and are copied into place.
+#[cfg(target_arch = "x86_64")]
+fn amx_with_leftover_columns(x: &[f32], w: &[bf16], y: &mut [f32], m: usize, n: usize, k: usize) {
+    if m == 0 || n == 0 || k == 0 {
+        y.fill(0.0);
+        return;
+    }
+    crate::amx::matmul_bf16(x, w, y, m, n, k);
+    let covered = n / 16 * 16;
+    if covered < n {
+        let rest = n - covered;
+        let mut y_rest = vec![0.0f32; m * rest];
+        matmul_bf16_with(
+            Backend::detect_bf16_vector(),
+            x,
+            &w[covered * k..],
+            None,
+            &mut y_rest,
+            m,
+            rest,
+            k,
+        );
+        for (row, part) in y.chunks_exact_mut(n).zip(y_rest.chunks_exact(rest)) {
+            row[covered..].copy_from_slice(part);
+        }
+    }
+}
+
 /// Rounds activations to bf16 (round to nearest even, as `vcvtne2ps2bf16` and torch do).
 pub fn to_bf16(x: &[f32]) -> Vec<bf16> {
     const CHUNK: usize = 1 << 16;
     let mut out = vec![bf16::ZERO; x.len()];
-    out.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(o, i)| {
-        for (o, &i) in o.iter_mut().zip(i) {
-            *o = bf16::from_f32(i);
-        }
-    });
+    out.par_chunks_mut(CHUNK)
+        .zip(x.par_chunks(CHUNK))
+        .for_each(|(o, i)| {
+            for (o, &i) in o.iter_mut().zip(i) {
+                *o = bf16::from_f32(i);
+            }
+        });
     out
 }
 
@@ -232,17 +320,34 @@ mod avx512 {
         let ab = _mm512_add_ps(_mm512_unpacklo_ps(a, b), _mm512_unpackhi_ps(a, b));
         let cd = _mm512_add_ps(_mm512_unpacklo_ps(c, d), _mm512_unpackhi_ps(c, d));
         let abcd = _mm512_add_ps(
-            _mm512_castpd_ps(_mm512_unpacklo_pd(_mm512_castps_pd(ab), _mm512_castps_pd(cd))),
-            _mm512_castpd_ps(_mm512_unpackhi_pd(_mm512_castps_pd(ab), _mm512_castps_pd(cd))),
+            _mm512_castpd_ps(_mm512_unpacklo_pd(
+                _mm512_castps_pd(ab),
+                _mm512_castps_pd(cd),
+            )),
+            _mm512_castpd_ps(_mm512_unpackhi_pd(
+                _mm512_castps_pd(ab),
+                _mm512_castps_pd(cd),
+            )),
         );
-        let half = _mm256_add_ps(_mm512_castps512_ps256(abcd), _mm512_extractf32x8_ps::<1>(abcd));
-        _mm_add_ps(_mm256_castps256_ps128(half), _mm256_extractf128_ps::<1>(half))
+        let half = _mm256_add_ps(
+            _mm512_castps512_ps256(abcd),
+            _mm512_extractf32x8_ps::<1>(abcd),
+        );
+        _mm_add_ps(
+            _mm256_castps256_ps128(half),
+            _mm256_extractf128_ps::<1>(half),
+        )
     }
 
     /// Writes the `rows × cols` corner of a tile's sums (`acc[r][c]`) to y.
     #[inline]
     #[target_feature(enable = "avx512f,avx512dq")]
-    unsafe fn store_tile<const R: usize, const C: usize>(acc: &[[__m512; NR]; MR], y: *mut f32, ldy: usize, add: bool) {
+    unsafe fn store_tile<const R: usize, const C: usize>(
+        acc: &[[__m512; NR]; MR],
+        y: *mut f32,
+        ldy: usize,
+        add: bool,
+    ) {
         let zero = _mm512_setzero_ps();
         for r in 0..R {
             let pick = |c: usize| if c < C { acc[r][c] } else { zero };
@@ -283,7 +388,15 @@ mod avx512 {
     /// One R × C tile of f32 dot products over the full K.
     #[inline]
     #[target_feature(enable = "avx512f,avx512dq")]
-    unsafe fn tile_f32<const R: usize, const C: usize>(x: *const f32, w: *const f32, y: *mut f32, k: usize, ld: usize, ldy: usize, add: bool) {
+    unsafe fn tile_f32<const R: usize, const C: usize>(
+        x: *const f32,
+        w: *const f32,
+        y: *mut f32,
+        k: usize,
+        ld: usize,
+        ldy: usize,
+        add: bool,
+    ) {
         let mut acc = [[_mm512_setzero_ps(); NR]; MR];
         let full = k / 16 * 16;
         let mut p = 0;
@@ -319,7 +432,15 @@ mod avx512 {
     /// One R × C tile of bf16 dot products (`vdpbf16ps`) over the full K, f32 sums.
     #[inline]
     #[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512bf16")]
-    unsafe fn tile_bf16<const R: usize, const C: usize>(x: *const u16, w: *const u16, y: *mut f32, k: usize, ld: usize, ldy: usize, add: bool) {
+    unsafe fn tile_bf16<const R: usize, const C: usize>(
+        x: *const u16,
+        w: *const u16,
+        y: *mut f32,
+        k: usize,
+        ld: usize,
+        ldy: usize,
+        add: bool,
+    ) {
         let mut acc = [[_mm512_setzero_ps(); NR]; MR];
         let full = k / 32 * 32;
         let mut p = 0;
@@ -330,9 +451,14 @@ mod avx512 {
                 wv[c] = _mm512_loadu_si512(w.add(c * ld + p) as *const _);
             }
             for r in 0..R {
-                let xv: __m512bh = std::mem::transmute(_mm512_loadu_si512(x.add(r * ld + p) as *const _));
+                let xv: __m512bh =
+                    std::mem::transmute(_mm512_loadu_si512(x.add(r * ld + p) as *const _));
                 for c in 0..C {
-                    acc[r][c] = _mm512_dpbf16_ps(acc[r][c], xv, std::mem::transmute::<__m512i, __m512bh>(wv[c]));
+                    acc[r][c] = _mm512_dpbf16_ps(
+                        acc[r][c],
+                        xv,
+                        std::mem::transmute::<__m512i, __m512bh>(wv[c]),
+                    );
                 }
             }
             p += 32;
@@ -344,9 +470,16 @@ mod avx512 {
                 wv[c] = _mm512_maskz_loadu_epi16(mask, w.add(c * ld + p) as *const i16);
             }
             for r in 0..R {
-                let xv: __m512bh = std::mem::transmute(_mm512_maskz_loadu_epi16(mask, x.add(r * ld + p) as *const i16));
+                let xv: __m512bh = std::mem::transmute(_mm512_maskz_loadu_epi16(
+                    mask,
+                    x.add(r * ld + p) as *const i16,
+                ));
                 for c in 0..C {
-                    acc[r][c] = _mm512_dpbf16_ps(acc[r][c], xv, std::mem::transmute::<__m512i, __m512bh>(wv[c]));
+                    acc[r][c] = _mm512_dpbf16_ps(
+                        acc[r][c],
+                        xv,
+                        std::mem::transmute::<__m512i, __m512bh>(wv[c]),
+                    );
                 }
             }
         }
@@ -357,7 +490,16 @@ mod avx512 {
     /// `kc` so that an activation tile stays in L1 while the block's weight rows (in L2) pass
     /// it; each slice's sums are added to y.
     #[allow(clippy::too_many_arguments)]
-    pub unsafe fn block_f32(x: &[f32], w: &[f32], y: *mut f32, m: usize, n: usize, k: usize, n0: usize, n1: usize) {
+    pub unsafe fn block_f32(
+        x: &[f32],
+        w: &[f32],
+        y: *mut f32,
+        m: usize,
+        n: usize,
+        k: usize,
+        n0: usize,
+        n1: usize,
+    ) {
         let (x, w) = (x.as_ptr(), w.as_ptr());
         let kc = super::KC_BYTES / 4;
         for k0 in (0..k).step_by(kc) {
@@ -366,14 +508,34 @@ mod avx512 {
                 let r = MR.min(m - i);
                 for j in (n0..n1).step_by(NR) {
                     let c = NR.min(n1 - j);
-                    dispatch_tile!(tile_f32, r, c, x.add(i * k + k0), w.add(j * k + k0), y.add(i * n + j), kl, k, n, k0 > 0);
+                    dispatch_tile!(
+                        tile_f32,
+                        r,
+                        c,
+                        x.add(i * k + k0),
+                        w.add(j * k + k0),
+                        y.add(i * n + j),
+                        kl,
+                        k,
+                        n,
+                        k0 > 0
+                    );
                 }
             }
         }
     }
 
     #[allow(clippy::too_many_arguments)]
-    pub unsafe fn block_bf16(x: &[bf16], w: &[bf16], y: *mut f32, m: usize, n: usize, k: usize, n0: usize, n1: usize) {
+    pub unsafe fn block_bf16(
+        x: &[bf16],
+        w: &[bf16],
+        y: *mut f32,
+        m: usize,
+        n: usize,
+        k: usize,
+        n0: usize,
+        n1: usize,
+    ) {
         let (x, w) = (x.as_ptr() as *const u16, w.as_ptr() as *const u16);
         let kc = super::KC_BYTES / 2;
         for k0 in (0..k).step_by(kc) {
@@ -382,7 +544,18 @@ mod avx512 {
                 let r = MR.min(m - i);
                 for j in (n0..n1).step_by(NR) {
                     let c = NR.min(n1 - j);
-                    dispatch_tile!(tile_bf16, r, c, x.add(i * k + k0), w.add(j * k + k0), y.add(i * n + j), kl, k, n, k0 > 0);
+                    dispatch_tile!(
+                        tile_bf16,
+                        r,
+                        c,
+                        x.add(i * k + k0),
+                        w.add(j * k + k0),
+                        y.add(i * n + j),
+                        kl,
+                        k,
+                        n,
+                        k0 > 0
+                    );
                 }
             }
         }
@@ -407,7 +580,14 @@ mod tests {
     }
 
     /// Straightforward triple loop in f64.
-    fn reference(x: &[f64], w: &[f64], bias: Option<&[f32]>, m: usize, n: usize, k: usize) -> Vec<f64> {
+    fn reference(
+        x: &[f64],
+        w: &[f64],
+        bias: Option<&[f32]>,
+        m: usize,
+        n: usize,
+        k: usize,
+    ) -> Vec<f64> {
         let mut y = vec![0.0; m * n];
         for i in 0..m {
             for j in 0..n {
@@ -434,13 +614,21 @@ mod tests {
         (9, 130, 588),
         (17, 64, 1031),
         (2, 300, 4304),
+        // AMX: pairs of 16-row tiles, a single tile, a row tail; 32-column panels, a lone
+        // 16-column tile, leftover columns; several K-chunks with a partial last step.
+        (70, 80, 1100),
+        (33, 48, 513),
+        (64, 1, 32),
     ];
 
     fn max_err(got: &[f32], want: &[f64], k: usize) -> f64 {
         // f32 summation of k products of magnitude ≤ 1 errs by at most ~k·ε·Σ|terms|: scale
         // the tolerance with k. A wrong index or a missed tail errs by O(1).
         let scale = k as f64;
-        got.iter().zip(want).map(|(&g, &r)| (g as f64 - r).abs() / scale).fold(0.0, f64::max)
+        got.iter()
+            .zip(want)
+            .map(|(&g, &r)| (g as f64 - r).abs() / scale)
+            .fold(0.0, f64::max)
     }
 
     #[test]
@@ -461,7 +649,10 @@ mod tests {
                 let mut y = vec![f32::NAN; m * n];
                 matmul_f32_with(backend, &x, &w, Some(&bias), &mut y, m, n, k);
                 let err = max_err(&y, &want, k);
-                assert!(err < 1e-6, "{backend:?} f32 ({m}, {n}, {k}): scaled error {err}");
+                assert!(
+                    err < 1e-6,
+                    "{backend:?} f32 ({m}, {n}, {k}): scaled error {err}"
+                );
             }
         }
     }
@@ -470,17 +661,27 @@ mod tests {
     fn bf16_kernels_match_the_triple_loop_on_rounded_inputs() {
         for &(m, n, k) in SHAPES {
             let x = values(m * k, 11 + k as u64);
-            let w: Vec<bf16> = values(n * k, 12 + m as u64).into_iter().map(bf16::from_f32).collect();
+            let w: Vec<bf16> = values(n * k, 12 + m as u64)
+                .into_iter()
+                .map(bf16::from_f32)
+                .collect();
             // The kernel rounds x to bf16; products of two bf16 are exact in f32, so only the
             // f32 summation differs from the f64 reference.
             let xr: Vec<f64> = x.iter().map(|&v| bf16::from_f32(v).to_f64()).collect();
             let wr: Vec<f64> = w.iter().map(|v| v.to_f64()).collect();
             let want = reference(&xr, &wr, None, m, n, k);
-            for backend in [Backend::Scalar, Backend::detect_bf16()] {
+            for backend in [
+                Backend::Scalar,
+                Backend::detect_bf16_vector(),
+                Backend::detect_bf16(),
+            ] {
                 let mut y = vec![f32::NAN; m * n];
                 matmul_bf16_with(backend, &x, &w, None, &mut y, m, n, k);
                 let err = max_err(&y, &want, k);
-                assert!(err < 1e-6, "{backend:?} bf16 ({m}, {n}, {k}): scaled error {err}");
+                assert!(
+                    err < 1e-6,
+                    "{backend:?} bf16 ({m}, {n}, {k}): scaled error {err}"
+                );
             }
         }
     }

@@ -13,7 +13,10 @@ pub struct RmsNorm {
 impl RmsNorm {
     pub fn load(dim: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
         let weight = vb.get(dim, "weight")?.to_dtype(DType::F32)?;
-        Ok(Self { one_plus_weight: (weight + 1.0)?, eps })
+        Ok(Self {
+            one_plus_weight: (weight + 1.0)?,
+            eps,
+        })
     }
 }
 
@@ -45,7 +48,9 @@ impl AdaRmsNorm {
         let chunks = modulation.chunk(3, D::Minus1)?;
         let (scale, shift, gate) = (&chunks[0], &chunks[1], &chunks[2]);
         let normed = candle_nn::ops::rms_norm(x, &self.ones, self.eps as f32)?;
-        let out = normed.broadcast_mul(&(scale + 1.0)?)?.broadcast_add(shift)?;
+        let out = normed
+            .broadcast_mul(&(scale + 1.0)?)?
+            .broadcast_add(shift)?;
         Ok((out, gate.clone()))
     }
 }
@@ -59,7 +64,12 @@ pub enum Norm {
 }
 
 impl Norm {
-    pub fn load(dim: usize, eps: f64, adaptive_cond_dim: Option<usize>, vb: VarBuilder) -> Result<Self> {
+    pub fn load(
+        dim: usize,
+        eps: f64,
+        adaptive_cond_dim: Option<usize>,
+        vb: VarBuilder,
+    ) -> Result<Self> {
         Ok(match adaptive_cond_dim {
             None => Norm::Plain(RmsNorm::load(dim, eps, vb)?),
             Some(cond_dim) => Norm::Adaptive(AdaRmsNorm::load(dim, cond_dim, eps, vb)?),

@@ -122,7 +122,13 @@ impl VisionTower {
             .map(|i| EncoderLayer::load(cfg, vb.pp("encoder").pp("layers").pp(i)))
             .collect::<Result<Vec<_>>>()?;
         let post_layernorm = layer_norm(h, cfg.layer_norm_eps, vb.pp("post_layernorm"))?;
-        Ok(Self { patch_embedding, position_embedding, layers, post_layernorm, cfg: cfg.clone() })
+        Ok(Self {
+            patch_embedding,
+            position_embedding,
+            layers,
+            post_layernorm,
+            cfg: cfg.clone(),
+        })
     }
 
     pub fn config(&self) -> &SiglipConfig {

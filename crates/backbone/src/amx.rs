@@ -1,0 +1,363 @@
+//! bf16 GEMM on Intel AMX tiles: `y[m, n] = Σ_k bf16(x[m, k]) · w[n, k]`, f32 sums.
+//!
+//! `tdpbf16ps` multiplies a 16 × 32 bf16 tile by a 32 × 16 one into 16 × 16 f32 sums in one
+//! instruction — 16 k-products per output where `vdpbf16ps` gives 2 — so the prefix and the
+//! vision tower (hundreds of rows) run at a multiple of the AVX-512 kernels' rate.
+//!
+//! Layout, chosen so that the output needs no transposition and the checkpoint's weights are
+//! read in place:
+//! * A tiles are activations: x rounded to bf16 once per call, rows padded to a multiple of
+//!   32 columns with zeros (so the last K-step reads zeros, not the next row);
+//! * B tiles are weights in AMX's pair-interleaved ("VNNI") order. The checkpoint stores w as
+//!   (n × k), so a B tile is a 16 × 16 transpose of 32-bit bf16 pairs; each panel of 32 weight
+//!   rows × [`KC`] columns is repacked into a small per-thread buffer and then reused by
+//!   every activation tile;
+//! * C tiles are y itself (row stride n): each K-chunk loads, accumulates and stores them.
+//!
+//! Register use: C in tmm0–3 (two activation tiles × two weight tiles), A in tmm4–5, B in
+//! tmm6–7. Linux hands AMX state to a process only on request ([`available`] asks once).
+
+use std::arch::asm;
+use std::arch::x86_64::*;
+use std::sync::OnceLock;
+
+use half::bf16;
+use rayon::prelude::*;
+
+/// Rows (and f32 columns) of one tile.
+const TILE: usize = 16;
+/// bf16 values of K that one tile row holds (64 bytes).
+const TILE_K: usize = 32;
+/// K per chunk: an M × KC slice of the activations stays in L2 while weight panels pass it.
+const KC: usize = 512;
+
+/// Whether this CPU and kernel let the process use AMX bf16 tiles. Asks Linux for the tile
+/// state the first time; `VLA_NO_AMX` in the environment turns AMX off (for comparisons).
+pub fn available() -> bool {
+    static AVAILABLE: OnceLock<bool> = OnceLock::new();
+    *AVAILABLE.get_or_init(|| {
+        std::env::var_os("VLA_NO_AMX").is_none()
+            && std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && cpu_has_amx_bf16()
+            && request_tile_state()
+    })
+}
+
+fn cpu_has_amx_bf16() -> bool {
+    // CPUID leaf 7, sub-leaf 0: EDX bit 22 is AMX-BF16, bit 24 AMX-TILE.
+    #[allow(unused_unsafe)]
+    let (max_leaf, leaf7) = unsafe { (__cpuid(0).eax, __cpuid_count(7, 0)) };
+    max_leaf >= 7 && leaf7.edx & (1 << 22) != 0 && leaf7.edx & (1 << 24) != 0
+}
+
+#[cfg(target_os = "linux")]
+fn request_tile_state() -> bool {
+    const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
+    const XFEATURE_XTILEDATA: libc::c_long = 18;
+    // SAFETY: arch_prctl with these arguments only changes which register state the kernel
+    // saves for this process; it reads and writes no memory of ours.
+    unsafe {
+        libc::syscall(
+            libc::SYS_arch_prctl,
+            ARCH_REQ_XCOMP_PERM,
+            XFEATURE_XTILEDATA,
+        ) == 0
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn request_tile_state() -> bool {
+    false
+}
+
+/// The 64-byte operand of `ldtilecfg` (palette 1).
+#[repr(C, align(64))]
+struct TileConfig {
+    palette: u8,
+    start_row: u8,
+    reserved: [u8; 14],
+    bytes_per_row: [u16; 16],
+    rows: [u8; 16],
+}
+
+impl TileConfig {
+    /// C (tmm0–3) and A (tmm4–5) tiles of `rows` activation rows; B (tmm6–7) full.
+    fn for_rows(rows: usize) -> Self {
+        let mut config = Self {
+            palette: 1,
+            start_row: 0,
+            reserved: [0; 14],
+            bytes_per_row: [0; 16],
+            rows: [0; 16],
+        };
+        for tile in 0..8 {
+            config.bytes_per_row[tile] = 64;
+            config.rows[tile] = if tile < 6 { rows as u8 } else { TILE as u8 };
+        }
+        config
+    }
+
+    #[inline]
+    unsafe fn load(&self) {
+        asm!("ldtilecfg [{}]", in(reg) self as *const Self, options(nostack, readonly));
+    }
+}
+
+/// `y (m × n) = bf16(x) (m × k) · wᵀ`, w (n × k) bf16 row-major, for columns `0..n/16·16`;
+/// the caller computes any remaining columns. Callers check [`available`] first.
+pub fn matmul_bf16(x: &[f32], w: &[bf16], y: &mut [f32], m: usize, n: usize, k: usize) {
+    assert!(available(), "AMX bf16 is not available on this machine");
+    let kp = k.div_ceil(TILE_K) * TILE_K;
+    let xb = activations_bf16(x, m, k, kp);
+    let panels = n / TILE;
+    // Tasks of whole 32-column panels; enough of them to balance the threads.
+    let tasks = (2 * rayon::current_num_threads()).max(1);
+    let per_task = panels.div_ceil(tasks).div_ceil(2).max(1) * 2;
+    let out = SendPtr(y.as_mut_ptr());
+    (0..panels.div_ceil(per_task))
+        .into_par_iter()
+        .for_each(|task| {
+            let out = out;
+            let t0 = task * per_task;
+            let t1 = (t0 + per_task).min(panels);
+            // SAFETY: AMX is available (asserted above); the task writes only y's columns
+            // t0·16..t1·16, and every pointer stays inside x, w and y as sized by m, n, k.
+            unsafe { column_tiles(&xb, w, out.0, m, n, k, kp, t0 * TILE, t1 * TILE) };
+        });
+}
+
+#[derive(Clone, Copy)]
+struct SendPtr(*mut f32);
+unsafe impl Send for SendPtr {}
+unsafe impl Sync for SendPtr {}
+
+/// x rounded to bf16 (nearest even), each row zero-padded from k to kp columns.
+fn activations_bf16(x: &[f32], m: usize, k: usize, kp: usize) -> Vec<bf16> {
+    let mut xb = vec![bf16::ZERO; m * kp];
+    xb.par_chunks_mut(kp)
+        .zip(x.par_chunks(k))
+        .take(m)
+        .for_each(|(row, src)| {
+            for (o, &v) in row.iter_mut().zip(src) {
+                *o = bf16::from_f32(v);
+            }
+        });
+    xb
+}
+
+/// Output columns n0..n1 (a multiple of 16) of every row, on this thread's tiles.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn column_tiles(
+    xb: &[bf16],
+    w: &[bf16],
+    y: *mut f32,
+    m: usize,
+    n: usize,
+    k: usize,
+    kp: usize,
+    n0: usize,
+    n1: usize,
+) {
+    let full_rows = m / TILE * TILE;
+    let main = TileConfig::for_rows(TILE);
+    let tail = TileConfig::for_rows(m - full_rows);
+    let mut panel = vec![0u32; KC / TILE_K * 2 * TILE * TILE];
+    let x = xb.as_ptr() as *const u8;
+    main.load();
+    for k0 in (0..k).step_by(KC) {
+        let steps = (k - k0).min(KC).div_ceil(TILE_K);
+        let accumulate = k0 > 0;
+        for j in (n0..n1).step_by(2 * TILE) {
+            let two = j + TILE < n1;
+            pack_panel(w, k, k0, steps, j, if two { 2 } else { 1 }, &mut panel);
+            let b = panel.as_ptr() as *const u8;
+            let a = |i: usize| x.add((i * kp + k0) * 2);
+            let c = |i: usize| y.add(i * n + j);
+            let ld = (kp * 2, n * 4);
+            let mut i = 0;
+            while i + 2 * TILE <= full_rows {
+                if two {
+                    tiles::<2, 2>(
+                        a(i),
+                        a(i + TILE),
+                        b,
+                        c(i),
+                        c(i + TILE),
+                        steps,
+                        ld,
+                        accumulate,
+                    );
+                } else {
+                    tiles::<2, 1>(
+                        a(i),
+                        a(i + TILE),
+                        b,
+                        c(i),
+                        c(i + TILE),
+                        steps,
+                        ld,
+                        accumulate,
+                    );
+                }
+                i += 2 * TILE;
+            }
+            if i < full_rows {
+                if two {
+                    tiles::<1, 2>(a(i), a(i), b, c(i), c(i), steps, ld, accumulate);
+                } else {
+                    tiles::<1, 1>(a(i), a(i), b, c(i), c(i), steps, ld, accumulate);
+                }
+                i += TILE;
+            }
+            if i < m {
+                tail.load();
+                if two {
+                    tiles::<1, 2>(a(i), a(i), b, c(i), c(i), steps, ld, accumulate);
+                } else {
+                    tiles::<1, 1>(a(i), a(i), b, c(i), c(i), steps, ld, accumulate);
+                }
+                main.load();
+            }
+        }
+    }
+    asm!("tilerelease", options(nostack, nomem));
+}
+
+/// Repacks weight rows j..j + 16·count, columns k0..k0 + 32·steps (zeros past k), into B
+/// tiles: `panel[step][tile][pair r][col c] = (w[j + 16·tile + c][k0 + 32·step + 2r], …+1)`.
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn pack_panel(
+    w: &[bf16],
+    k: usize,
+    k0: usize,
+    steps: usize,
+    j: usize,
+    count: usize,
+    panel: &mut [u32],
+) {
+    let w = w.as_ptr() as *const u16;
+    let out = panel.as_mut_ptr();
+    for step in 0..steps {
+        let kk = k0 + step * TILE_K;
+        let left = (k - kk).min(TILE_K);
+        let mask: __mmask32 = if left == TILE_K {
+            u32::MAX
+        } else {
+            (1u32 << left) - 1
+        };
+        for tile in 0..count {
+            let mut rows = [_mm512_setzero_si512(); TILE];
+            for (c, row) in rows.iter_mut().enumerate() {
+                *row = _mm512_maskz_loadu_epi16(
+                    mask,
+                    w.add((j + tile * TILE + c) * k + kk) as *const i16,
+                );
+            }
+            let cols = transpose_16x16(rows);
+            let dst = out.add((step * 2 + tile) * TILE * TILE);
+            for (r, col) in cols.iter().enumerate() {
+                _mm512_storeu_si512(dst.add(r * TILE) as *mut _, *col);
+            }
+        }
+    }
+}
+
+/// Transposes a 16 × 16 matrix of 32-bit elements held one row per register.
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn transpose_16x16(r: [__m512i; 16]) -> [__m512i; 16] {
+    // 32-bit, then 64-bit interleaves inside 128-bit lanes, then two 128-bit lane shuffles:
+    // after the last stage register c holds column c.
+    let mut t = [_mm512_setzero_si512(); 16];
+    for i in 0..8 {
+        t[2 * i] = _mm512_unpacklo_epi32(r[2 * i], r[2 * i + 1]);
+        t[2 * i + 1] = _mm512_unpackhi_epi32(r[2 * i], r[2 * i + 1]);
+    }
+    let mut u = [_mm512_setzero_si512(); 16];
+    for i in 0..4 {
+        u[4 * i] = _mm512_unpacklo_epi64(t[4 * i], t[4 * i + 2]);
+        u[4 * i + 1] = _mm512_unpackhi_epi64(t[4 * i], t[4 * i + 2]);
+        u[4 * i + 2] = _mm512_unpacklo_epi64(t[4 * i + 1], t[4 * i + 3]);
+        u[4 * i + 3] = _mm512_unpackhi_epi64(t[4 * i + 1], t[4 * i + 3]);
+    }
+    for i in 0..2 {
+        for j in 0..4 {
+            t[8 * i + j] = _mm512_shuffle_i32x4::<0x88>(u[8 * i + j], u[8 * i + j + 4]);
+            t[8 * i + j + 4] = _mm512_shuffle_i32x4::<0xdd>(u[8 * i + j], u[8 * i + j + 4]);
+        }
+    }
+    for j in 0..8 {
+        u[j] = _mm512_shuffle_i32x4::<0x88>(t[j], t[j + 8]);
+        u[j + 8] = _mm512_shuffle_i32x4::<0xdd>(t[j], t[j + 8]);
+    }
+    u
+}
+
+/// MT activation tiles (at a0, a1) × NT weight tiles of the packed panel b, over `steps`
+/// K-steps, into the C tiles at c0 (rows of a0) and c1 (rows of a1). `ld` is (A, C) row
+/// strides in bytes. With `accumulate`, C starts from what y holds, else from zero.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn tiles<const MT: usize, const NT: usize>(
+    a0: *const u8,
+    a1: *const u8,
+    b: *const u8,
+    c0: *mut f32,
+    c1: *mut f32,
+    steps: usize,
+    (lda, ldc): (usize, usize),
+    accumulate: bool,
+) {
+    let c0b = c0.add(TILE);
+    let c1b = c1.add(TILE);
+    if accumulate {
+        asm!("tileloadd tmm0, [{p} + {s} * 1]", p = in(reg) c0, s = in(reg) ldc, options(nostack, readonly));
+        if NT == 2 {
+            asm!("tileloadd tmm1, [{p} + {s} * 1]", p = in(reg) c0b, s = in(reg) ldc, options(nostack, readonly));
+        }
+        if MT == 2 {
+            asm!("tileloadd tmm2, [{p} + {s} * 1]", p = in(reg) c1, s = in(reg) ldc, options(nostack, readonly));
+            if NT == 2 {
+                asm!("tileloadd tmm3, [{p} + {s} * 1]", p = in(reg) c1b, s = in(reg) ldc, options(nostack, readonly));
+            }
+        }
+    } else {
+        asm!(
+            "tilezero tmm0",
+            "tilezero tmm1",
+            "tilezero tmm2",
+            "tilezero tmm3",
+            options(nostack, nomem)
+        );
+    }
+    for step in 0..steps {
+        let bs = b.add(step * 2 * TILE * 64);
+        let off = step * TILE_K * 2;
+        asm!("tileloadd tmm4, [{p} + {s} * 1]", p = in(reg) a0.add(off), s = in(reg) lda, options(nostack, readonly));
+        asm!("tileloadd tmm6, [{p} + {s} * 1]", p = in(reg) bs, s = in(reg) 64usize, options(nostack, readonly));
+        asm!("tdpbf16ps tmm0, tmm4, tmm6", options(nostack, nomem));
+        if NT == 2 {
+            asm!("tileloadd tmm7, [{p} + {s} * 1]", p = in(reg) bs.add(TILE * 64), s = in(reg) 64usize, options(nostack, readonly));
+            asm!("tdpbf16ps tmm1, tmm4, tmm7", options(nostack, nomem));
+        }
+        if MT == 2 {
+            asm!("tileloadd tmm5, [{p} + {s} * 1]", p = in(reg) a1.add(off), s = in(reg) lda, options(nostack, readonly));
+            asm!("tdpbf16ps tmm2, tmm5, tmm6", options(nostack, nomem));
+            if NT == 2 {
+                asm!("tdpbf16ps tmm3, tmm5, tmm7", options(nostack, nomem));
+            }
+        }
+    }
+    asm!("tilestored [{p} + {s} * 1], tmm0", p = in(reg) c0, s = in(reg) ldc, options(nostack));
+    if NT == 2 {
+        asm!("tilestored [{p} + {s} * 1], tmm1", p = in(reg) c0b, s = in(reg) ldc, options(nostack));
+    }
+    if MT == 2 {
+        asm!("tilestored [{p} + {s} * 1], tmm2", p = in(reg) c1, s = in(reg) ldc, options(nostack));
+        if NT == 2 {
+            asm!("tilestored [{p} + {s} * 1], tmm3", p = in(reg) c1b, s = in(reg) ldc, options(nostack));
+        }
+    }
+}
