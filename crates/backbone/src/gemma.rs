@@ -5,6 +5,7 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
+use crate::activation::gelu_tanh_mul;
 use crate::attention::{attend, AttentionObserver, KvBlock};
 use crate::linear::Linear;
 use crate::norm::{gated_residual, Norm};
@@ -63,8 +64,8 @@ impl Mlp {
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let gate = self.gate_proj.forward(x)?.gelu()?;
-        self.down_proj.forward(&(gate * self.up_proj.forward(x)?)?)
+        let hidden = gelu_tanh_mul(&self.gate_proj.forward(x)?, &self.up_proj.forward(x)?)?;
+        self.down_proj.forward(&hidden)
     }
 }
 

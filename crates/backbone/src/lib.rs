@@ -9,12 +9,14 @@
 //! Each file mirrors a part of the checkpoint: constructors take a `VarBuilder` positioned at the
 //! module's prefix, so `vb.pp("self_attn").pp("q_proj")` reads `…self_attn.q_proj.weight`.
 
+pub mod activation;
 #[cfg(target_arch = "x86_64")]
 mod amx;
 pub mod attention;
 pub mod gemma;
 pub mod linear;
 pub mod matmul;
+pub mod memory;
 pub mod norm;
 pub mod rope;
 pub mod siglip;

@@ -4,6 +4,7 @@
 use candle_core::{DType, Module, Result, Tensor};
 use candle_nn::{LayerNorm, VarBuilder};
 
+use crate::activation::gelu_tanh;
 use crate::attention::{attend, KvBlock};
 use crate::linear::Linear;
 
@@ -90,7 +91,7 @@ impl EncoderLayer {
         let x = (x + self.out_proj.forward(&attn)?)?;
 
         let normed = self.layer_norm2.forward(&x)?;
-        let mlp = self.fc2.forward(&self.fc1.forward(&normed)?.gelu()?)?;
+        let mlp = self.fc2.forward(&gelu_tanh(&self.fc1.forward(&normed)?)?)?;
         x + mlp
     }
 }

@@ -100,10 +100,18 @@ impl Stats {
 
 /// Peak and current resident set of this process, from /proc/self/status (bytes).
 fn memory() -> (Option<u64>, Option<u64>) {
-    let Ok(status) = std::fs::read_to_string("/proc/self/status") else { return (None, None) };
+    let Ok(status) = std::fs::read_to_string("/proc/self/status") else {
+        return (None, None);
+    };
     let field = |name: &str| {
         status.lines().find(|l| l.starts_with(name)).and_then(|l| {
-            l[name.len()..].trim().trim_end_matches("kB").trim().parse::<u64>().ok().map(|kb| kb * 1024)
+            l[name.len()..]
+                .trim()
+                .trim_end_matches("kB")
+                .trim()
+                .parse::<u64>()
+                .ok()
+                .map(|kb| kb * 1024)
         })
     };
     (field("VmHWM:"), field("VmRSS:"))
@@ -149,7 +157,12 @@ fn sync(device: &Device) -> Result<()> {
     Ok(())
 }
 
-fn one_run(model: &Pi05, inputs: &RawInputs, noise: &candle_core::Tensor, on_first: bool) -> Result<Run> {
+fn one_run(
+    model: &Pi05,
+    inputs: &RawInputs,
+    noise: &candle_core::Tensor,
+    on_first: bool,
+) -> Result<Run> {
     let device = model.device().clone();
     let config = AutoHorizonConfig::default();
     let step = config.capture_step;
@@ -165,8 +178,16 @@ fn one_run(model: &Pi05, inputs: &RawInputs, noise: &candle_core::Tensor, on_fir
     sync(&device)?;
     let prefix_ms = ms(started);
 
-    let off = SampleOptions { num_steps: None, capture: StepSelection::None, intervention: None };
-    let on = SampleOptions { num_steps: None, capture: StepSelection::Steps(vec![step]), intervention: None };
+    let off = SampleOptions {
+        num_steps: None,
+        capture: StepSelection::None,
+        intervention: None,
+    };
+    let on = SampleOptions {
+        num_steps: None,
+        capture: StepSelection::Steps(vec![step]),
+        intervention: None,
+    };
     let time_sample = |options: &SampleOptions| -> Result<(f64, vla_policy::Sample)> {
         let started = Instant::now();
         let sample = model.sample(&prefix, noise, options)?;
@@ -183,14 +204,28 @@ fn one_run(model: &Pi05, inputs: &RawInputs, noise: &candle_core::Tensor, on_fir
         (t_on, t_off, sample)
     };
 
-    let capture = sample.attention.context("the capture step was not captured")?;
+    let capture = sample
+        .attention
+        .context("the capture step was not captured")?;
     // The decision reads only the action-key block, which the capture keeps apart.
     let weights = capture.action_step(step).context("capture step missing")?;
-    let shape = CaptureShape { layers: capture.layers, heads: capture.heads, actions: capture.queries, keys: capture.queries };
+    let shape = CaptureShape {
+        layers: capture.layers,
+        heads: capture.heads,
+        actions: capture.queries,
+        keys: capture.queries,
+    };
     let started = Instant::now();
     let estimate = autohorizon_from_capture(weights, shape, &config)?;
     let horizon = ms(started);
-    Ok(Run { vision, prefix: prefix_ms, denoise_off, denoise_on, horizon, horizon_value: estimate.horizon })
+    Ok(Run {
+        vision,
+        prefix: prefix_ms,
+        denoise_off,
+        denoise_on,
+        horizon,
+        horizon_value: estimate.horizon,
+    })
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
@@ -219,7 +254,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let cfg = model.config();
     let noise = match &inputs.noise {
         Some(noise) => noise.clone(),
-        None => vla_policy::noise::standard_normal(0, (1, cfg.chunk_size, cfg.max_action_dim), &device)?,
+        None => {
+            vla_policy::noise::standard_normal(0, (1, cfg.chunk_size, cfg.max_action_dim), &device)?
+        }
     };
     let steps = cfg.num_inference_steps;
 
@@ -243,7 +280,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
     // A chunk as AutoHorizon runs it: prefix pass, denoising with the one captured step, Alg. 1.
     let chunk = col(&|r| r.prefix + r.denoise_on + r.horizon);
     let capture_ratio = col(&|r| r.denoise_on / r.denoise_off);
-    let capture_overhead_pct = col(&|r| 100.0 * (r.denoise_on - r.denoise_off) / (r.prefix + r.denoise_off));
+    let capture_overhead_pct =
+        col(&|r| 100.0 * (r.denoise_on - r.denoise_off) / (r.prefix + r.denoise_off));
     let horizons: Vec<usize> = runs.iter().map(|r| r.horizon_value).collect();
     let ckpt_bytes = checkpoint_bytes(&dir);
     let threads = vla_backbone::matmul::threads();
@@ -290,7 +328,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
         return Ok(());
     }
 
-    let gib = |b: Option<u64>| b.map_or("n/a".to_string(), |b| format!("{:.2} GiB", b as f64 / (1u64 << 30) as f64));
+    let gib = |b: Option<u64>| {
+        b.map_or("n/a".to_string(), |b| {
+            format!("{:.2} GiB", b as f64 / (1u64 << 30) as f64)
+        })
+    };
     println!(
         "vla bench · {} · {:?} · kernel {} · {} threads · {} runs (+{} warm-up)",
         dir.display(),
@@ -300,7 +342,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
         args.runs,
         args.warmup
     );
-    println!("{:<26} {:>12} {:>12} {:>12} {:>9}", "stage", "median ms", "min ms", "max ms", "spread");
+    println!(
+        "{:<26} {:>12} {:>12} {:>12} {:>9}",
+        "stage", "median ms", "min ms", "max ms", "spread"
+    );
     for (name, s) in [
         ("vision", &vision),
         ("prefix (language model)", &prefix_lm),
@@ -310,7 +355,14 @@ pub fn run(args: BenchArgs) -> Result<()> {
         ("horizon decision", &horizon),
         ("chunk (AutoHorizon)", &chunk),
     ] {
-        println!("{:<26} {:>12.3} {:>12.3} {:>12.3} {:>8.1}%", name, s.median(), s.min(), s.max(), s.spread_pct());
+        println!(
+            "{:<26} {:>12.3} {:>12.3} {:>12.3} {:>8.1}%",
+            name,
+            s.median(),
+            s.min(),
+            s.max(),
+            s.spread_pct()
+        );
     }
     println!(
         "capture overhead: ×{:.4} of denoising (median, paired), {:+.3}% of the chunk",

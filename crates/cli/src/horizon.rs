@@ -26,7 +26,11 @@ pub struct HorizonArgs {
 
 pub fn run(args: HorizonArgs) -> Result<()> {
     let array = npy::read(&args.attention)?;
-    let config = AutoHorizonConfig { quantile: args.q, threshold: args.tau, ..AutoHorizonConfig::default() };
+    let config = AutoHorizonConfig {
+        quantile: args.q,
+        threshold: args.tau,
+        ..AutoHorizonConfig::default()
+    };
     let estimate = match array.shape.as_slice() {
         [p, q] if p == q => autohorizon_from_matrix(&array.data, *p, &config),
         [layers, heads, p, keys] => autohorizon_from_capture(

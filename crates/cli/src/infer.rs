@@ -10,8 +10,8 @@ use autohorizon::strategy::{ChunkRequest, HorizonStrategy, PredictedChunk, Strat
 use candle_core::{Device, Tensor};
 use vla_policy::robot::horizon_attention;
 use vla_policy::{
-    AttentionCapture, Intervention, Observation, Pi05, Precision, RawInputs, RobotPolicy, SampleOptions,
-    StepSelection,
+    AttentionCapture, Intervention, Observation, Pi05, Precision, RawInputs, RobotPolicy,
+    SampleOptions, StepSelection,
 };
 
 use crate::output::{chunk_table, json_rows, write_safetensors};
@@ -85,7 +85,9 @@ pub fn run(args: InferArgs) -> Result<()> {
         None => args.capture_steps.clone(),
     };
     // The step the picture shows: the strategy's capture step, else AutoHorizon's default.
-    let picture_step = request.capture_step.unwrap_or(AutoHorizonConfig::DEFAULT_CAPTURE_STEP);
+    let picture_step = request
+        .capture_step
+        .unwrap_or(AutoHorizonConfig::DEFAULT_CAPTURE_STEP);
     if args.attention_png.is_some() {
         capture = capture.with(picture_step);
     }
@@ -95,17 +97,28 @@ pub fn run(args: InferArgs) -> Result<()> {
         None => infer_observation(&args, &dir, &request, capture)?,
     };
     let started = Instant::now();
-    let decision = strategy.decide(&outcome.chunk).context("horizon strategy")?;
+    let decision = strategy
+        .decide(&outcome.chunk)
+        .context("horizon strategy")?;
     let decision_ms = started.elapsed().as_secs_f64() * 1e3;
 
     if let (Some(path), Some(capture)) = (&args.dump_attention, &outcome.capture) {
-        write_safetensors(path, &[("attention", capture.shape().to_vec(), &capture.weights)])?;
+        write_safetensors(
+            path,
+            &[("attention", capture.shape().to_vec(), &capture.weights)],
+        )?;
     } else if let Some(path) = &args.dump_attention {
-        bail!("{}: nothing was captured (pass --capture-steps)", path.display());
+        bail!(
+            "{}: nothing was captured (pass --capture-steps)",
+            path.display()
+        );
     }
 
     if let Some(path) = &args.attention_png {
-        let capture = outcome.capture.as_ref().context("no attention was captured for the picture")?;
+        let capture = outcome
+            .capture
+            .as_ref()
+            .context("no attention was captured for the picture")?;
         let cameras = model_cameras(&dir)?;
         let notes = picture::Annotations {
             step: picture_step,
@@ -114,7 +127,8 @@ pub fn run(args: InferArgs) -> Result<()> {
             strategy: &strategy.to_string(),
             cameras,
         };
-        picture::write(path, capture, &notes).with_context(|| format!("{}: attention picture", path.display()))?;
+        picture::write(path, capture, &notes)
+            .with_context(|| format!("{}: attention picture", path.display()))?;
     }
 
     let chunk = &outcome.chunk;
@@ -141,12 +155,18 @@ pub fn run(args: InferArgs) -> Result<()> {
         }
         println!("{json}");
     } else {
-        print!("{}", chunk_table(&chunk.actions, chunk.action_dim, decision.horizon));
+        print!(
+            "{}",
+            chunk_table(&chunk.actions, chunk.action_dim, decision.horizon)
+        );
         println!(
             "chunk {} × {} · strategy {} · execution horizon {}",
             chunk.prediction_horizon, chunk.action_dim, strategy, decision.horizon
         );
-        let timing_line: Vec<String> = timings.iter().map(|(k, v)| format!("{k} {v:.1} ms")).collect();
+        let timing_line: Vec<String> = timings
+            .iter()
+            .map(|(k, v)| format!("{k} {v:.1} ms"))
+            .collect();
         println!("timings: {}", timing_line.join(" · "));
     }
     Ok(())
@@ -154,7 +174,13 @@ pub fn run(args: InferArgs) -> Result<()> {
 
 /// Noise for `samples` chunks: from `--noise`, else from the inputs file (first sample),
 /// with seeded draws for any sample neither provides.
-fn noise_for(args: &InferArgs, given: Option<Tensor>, samples: usize, chunk: usize, dim: usize) -> Result<Tensor> {
+fn noise_for(
+    args: &InferArgs,
+    given: Option<Tensor>,
+    samples: usize,
+    chunk: usize,
+    dim: usize,
+) -> Result<Tensor> {
     let device = Device::Cpu;
     let given = match &args.noise {
         Some(path) => {
@@ -165,7 +191,10 @@ fn noise_for(args: &InferArgs, given: Option<Tensor>, samples: usize, chunk: usi
                 shape => bail!("{}: noise has shape {shape:?}, expected ({chunk}, {dim}) or (K, {chunk}, {dim})", path.display()),
             };
             if let Some(i) = array.data.iter().position(|v| !v.is_finite()) {
-                bail!("{}: noise holds a non-finite value at flat index {i}", path.display());
+                bail!(
+                    "{}: noise holds a non-finite value at flat index {i}",
+                    path.display()
+                );
             }
             Some(Tensor::from_vec(array.data, (rows, chunk, dim), &device)?)
         }
@@ -211,7 +240,11 @@ fn infer_raw(
     let started = Instant::now();
     let prefix = model.encode_prefix(&inputs.prefix)?;
     let prefix_ms = started.elapsed().as_secs_f64() * 1e3;
-    let options = SampleOptions { num_steps: None, capture, intervention: args.intervention };
+    let options = SampleOptions {
+        num_steps: None,
+        capture,
+        intervention: args.intervention,
+    };
     let started = Instant::now();
     let sample = model.sample(&prefix, &noise, &options)?;
     let denoise_ms = started.elapsed().as_secs_f64() * 1e3;
@@ -224,17 +257,35 @@ fn infer_raw(
         .chunks_exact(chunk * dim)
         .map(<[f32]>::to_vec)
         .collect();
-    let actions = if batch == 1 { rows[0].clone() } else { sample.actions.mean(0)?.flatten_all()?.to_vec1::<f32>()? };
-    let predicted = with_strategy_inputs(PredictedChunk::new(actions, chunk, dim), request, &sample.attention, rows)?;
+    let actions = if batch == 1 {
+        rows[0].clone()
+    } else {
+        sample.actions.mean(0)?.flatten_all()?.to_vec1::<f32>()?
+    };
+    let predicted = with_strategy_inputs(
+        PredictedChunk::new(actions, chunk, dim),
+        request,
+        &sample.attention,
+        rows,
+    )?;
     Ok(Outcome {
         chunk: predicted,
         capture: sample.attention,
         warnings: Vec::new(),
-        timings_ms: vec![("load", load_ms), ("prefix", prefix_ms), ("denoise", denoise_ms)],
+        timings_ms: vec![
+            ("load", load_ms),
+            ("prefix", prefix_ms),
+            ("denoise", denoise_ms),
+        ],
     })
 }
 
-fn infer_observation(args: &InferArgs, dir: &Path, request: &ChunkRequest, capture: StepSelection) -> Result<Outcome> {
+fn infer_observation(
+    args: &InferArgs,
+    dir: &Path,
+    request: &ChunkRequest,
+    capture: StepSelection,
+) -> Result<Outcome> {
     let Some(prompt) = &args.prompt else {
         bail!("give --inputs FILE, or --prompt TEXT with --image PATH (see vla infer --help)");
     };
@@ -255,21 +306,37 @@ fn infer_observation(args: &InferArgs, dir: &Path, request: &ChunkRequest, captu
     let mut images = Vec::new();
     for (i, spec) in args.images.iter().enumerate() {
         let (camera, path) = match spec.split_once('=') {
-            Some((name, path)) if !name.contains('/') && !name.is_empty() => (name.to_string(), path),
+            Some((name, path)) if !name.contains('/') && !name.is_empty() => {
+                (name.to_string(), path)
+            }
             _ => match cameras.get(i) {
                 Some(name) => (name.clone(), spec.as_str()),
-                None => bail!("{spec}: image {} given but the checkpoint has {} cameras", i + 1, cameras.len()),
+                None => bail!(
+                    "{spec}: image {} given but the checkpoint has {} cameras",
+                    i + 1,
+                    cameras.len()
+                ),
             },
         };
         let image = vla_preprocess::load_image(path)?;
         images.push((camera, image));
     }
-    let observation = Observation { images, prompt: prompt.clone(), state };
+    let observation = Observation {
+        images,
+        prompt: prompt.clone(),
+        state,
+    };
 
     let cfg = policy.model().config();
     let samples = request.samples.max(1);
     let noise = match &args.noise {
-        Some(_) => Some(noise_for(args, None, samples, cfg.chunk_size, cfg.max_action_dim)?),
+        Some(_) => Some(noise_for(
+            args,
+            None,
+            samples,
+            cfg.chunk_size,
+            cfg.max_action_dim,
+        )?),
         None => None,
     };
     let started = Instant::now();
@@ -284,7 +351,12 @@ fn infer_observation(args: &InferArgs, dir: &Path, request: &ChunkRequest, captu
     )?;
     let mut warnings = policy.load_warnings().to_vec();
     warnings.extend(chunk.warnings);
-    Ok(Outcome { chunk: predicted, capture: chunk.attention, warnings, timings_ms: vec![("load", load_ms), ("infer", infer_ms)] })
+    Ok(Outcome {
+        chunk: predicted,
+        capture: chunk.attention,
+        warnings,
+        timings_ms: vec![("load", load_ms), ("infer", infer_ms)],
+    })
 }
 
 /// Attaches what the strategy asked for: the captured step's attention, the samples.
@@ -306,14 +378,21 @@ fn with_strategy_inputs(
 /// The checkpoint's short camera names (after the last dot), in slot order.
 fn model_cameras(dir: &Path) -> Result<Vec<String>> {
     let cfg = vla_policy::ModelConfig::from_file(&dir.join("config.json"))?;
-    Ok(cfg.cameras.iter().map(|c| c.name.rsplit('.').next().unwrap_or(&c.name).to_string()).collect())
+    Ok(cfg
+        .cameras
+        .iter()
+        .map(|c| c.name.rsplit('.').next().unwrap_or(&c.name).to_string())
+        .collect())
 }
 
 fn parse_state(text: &str) -> Result<Vec<f32>> {
     text.split(',')
         .enumerate()
         .map(|(i, item)| {
-            let value: f32 = item.trim().parse().with_context(|| format!("--state value {i} `{}` is not a number", item.trim()))?;
+            let value: f32 = item
+                .trim()
+                .parse()
+                .with_context(|| format!("--state value {i} `{}` is not a number", item.trim()))?;
             if !value.is_finite() {
                 bail!("--state value {i} is {value}; the state must be finite");
             }

@@ -14,7 +14,11 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "vla", version, about = "π0.5 inference with AutoHorizon, natively in Rust")]
+#[command(
+    name = "vla",
+    version,
+    about = "π0.5 inference with AutoHorizon, natively in Rust"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -34,6 +38,7 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    vla_policy::retain_freed_buffers();
     let result = match cli.command {
         Command::Infer(args) => infer::run(args),
         Command::Horizon(args) => horizon::run(args),

@@ -43,14 +43,20 @@ fn is_repo_id(s: &str) -> bool {
             && !part.starts_with(['.', '-'])
             && !part.ends_with('.')
             && !part.contains("..")
-            && part.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+            && part
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
     };
     matches!(s.split_once('/'), Some((owner, name)) if ok(owner) && ok(name))
 }
 
 /// The hub cache folder, with the precedence `huggingface_hub` uses.
 pub fn hub_cache_dir() -> PathBuf {
-    let env = |name: &str| std::env::var_os(name).filter(|v| !v.is_empty()).map(PathBuf::from);
+    let env = |name: &str| {
+        std::env::var_os(name)
+            .filter(|v| !v.is_empty())
+            .map(PathBuf::from)
+    };
     if let Some(dir) = env("HF_HUB_CACHE") {
         return dir;
     }
@@ -63,7 +69,12 @@ pub fn hub_cache_dir() -> PathBuf {
 
 fn offline() -> bool {
     std::env::var("HF_HUB_OFFLINE")
-        .map(|v| matches!(v.trim().to_ascii_lowercase().as_str(), "1" | "true" | "yes" | "on"))
+        .map(|v| {
+            matches!(
+                v.trim().to_ascii_lowercase().as_str(),
+                "1" | "true" | "yes" | "on"
+            )
+        })
         .unwrap_or(false)
 }
 
@@ -97,16 +108,22 @@ fn incomplete(snapshot: &Path) -> Option<String> {
     let Ok(json) = serde_json::from_str::<serde_json::Value>(&text) else {
         return Some("a readable model.safetensors.index.json".into());
     };
-    let mut shards: Vec<&str> =
-        json["weight_map"].as_object().map(|m| m.values().filter_map(|v| v.as_str()).collect()).unwrap_or_default();
+    let mut shards: Vec<&str> = json["weight_map"]
+        .as_object()
+        .map(|m| m.values().filter_map(|v| v.as_str()).collect())
+        .unwrap_or_default();
     shards.sort_unstable();
     shards.dedup();
-    shards.into_iter().find(|shard| !snapshot.join(shard).is_file()).map(str::to_string)
+    shards
+        .into_iter()
+        .find(|shard| !snapshot.join(shard).is_file())
+        .map(str::to_string)
 }
 
 /// The snapshot `refs/main` names, with the reason it is unusable if it is.
 fn cached_snapshot(repo_dir: &Path) -> std::result::Result<PathBuf, String> {
-    let commit = std::fs::read_to_string(repo_dir.join("refs").join("main")).map_err(|_| String::new())?;
+    let commit =
+        std::fs::read_to_string(repo_dir.join("refs").join("main")).map_err(|_| String::new())?;
     let snapshot = repo_dir.join("snapshots").join(commit.trim());
     match incomplete(&snapshot) {
         None => Ok(snapshot),
@@ -138,27 +155,44 @@ fn resolve_hub(repo_id: &str, cache_dir: &Path) -> Result<PathBuf> {
     if let Ok(token) = std::env::var("HF_TOKEN") {
         builder = builder.with_token(Some(token).filter(|t| !t.trim().is_empty()));
     }
-    let api = builder.build().map_err(|e| not_cached(&format!(" [hub client: {}]", one_line(&e.to_string()))))?;
+    let api = builder
+        .build()
+        .map_err(|e| not_cached(&format!(" [hub client: {}]", one_line(&e.to_string()))))?;
     let remote = api.repo(repo.clone());
     let info = match remote.info() {
         Ok(info) => info,
         // Unreachable hub (or no such repo for this token): a complete snapshot still serves.
-        Err(e) => return cached.map_err(|_| not_cached(&format!(" [hub unreachable: {}]", one_line(&e.to_string())))),
+        Err(e) => {
+            return cached.map_err(|_| {
+                not_cached(&format!(" [hub unreachable: {}]", one_line(&e.to_string())))
+            })
+        }
     };
     if let Ok(snapshot) = &cached {
-        if snapshot.file_name().is_some_and(|name| name == info.sha.as_str()) {
+        if snapshot
+            .file_name()
+            .is_some_and(|name| name == info.sha.as_str())
+        {
             return Ok(snapshot.clone());
         }
     }
-    let files: Vec<&str> = info.siblings.iter().map(|s| s.rfilename.as_str()).filter(|f| wanted(f)).collect();
+    let files: Vec<&str> = info
+        .siblings
+        .iter()
+        .map(|s| s.rfilename.as_str())
+        .filter(|f| wanted(f))
+        .collect();
     if !files.contains(&"config.json") {
         bail!("{repo_id}: the hub repository has no config.json, so it is not a checkpoint");
     }
     let mut snapshot = None;
     for file in files {
-        let path = remote
-            .download(file)
-            .map_err(|e| anyhow::anyhow!("{repo_id}: downloading {file} failed: {}", one_line(&e.to_string())))?;
+        let path = remote.download(file).map_err(|e| {
+            anyhow::anyhow!(
+                "{repo_id}: downloading {file} failed: {}",
+                one_line(&e.to_string())
+            )
+        })?;
         if file == "config.json" {
             snapshot = path.parent().map(Path::to_path_buf);
         }
@@ -184,7 +218,9 @@ pub fn preload_with_progress(dir: &Path) {
     if !std::io::stderr().is_terminal() {
         return;
     }
-    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
     let mut files: Vec<(PathBuf, u64)> = entries
         .filter_map(|e| e.ok())
         .map(|e| e.path())
@@ -197,12 +233,16 @@ pub fn preload_with_progress(dir: &Path) {
         return;
     }
     let bar = ProgressBar::new(total).with_style(
-        ProgressStyle::with_template("loading weights {bar:40} {bytes}/{total_bytes} ({bytes_per_sec}, {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template(
+            "loading weights {bar:40} {bytes}/{total_bytes} ({bytes_per_sec}, {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let mut buffer = vec![0u8; 8 << 20];
     for (path, _) in &files {
-        let Ok(mut file) = File::open(path) else { continue };
+        let Ok(mut file) = File::open(path) else {
+            continue;
+        };
         while let Ok(n) = file.read(&mut buffer) {
             if n == 0 {
                 break;
@@ -221,7 +261,17 @@ mod tests {
     fn repo_ids() {
         assert!(is_repo_id("lerobot/pi05_libero"));
         assert!(is_repo_id("google/paligemma-3b-pt-224"));
-        for bad in ["weights/demo/", "/abs/path", "a/b/c", "./x", "../x", "x", "a/", "/b", "a b/c"] {
+        for bad in [
+            "weights/demo/",
+            "/abs/path",
+            "a/b/c",
+            "./x",
+            "../x",
+            "x",
+            "a/",
+            "/b",
+            "a b/c",
+        ] {
             assert!(!is_repo_id(bad), "{bad}");
         }
     }
@@ -240,7 +290,12 @@ mod tests {
         ] {
             assert!(wanted(f), "{f}");
         }
-        for f in ["README.md", ".gitattributes", "train_config.json", "optimizer.safetensors"] {
+        for f in [
+            "README.md",
+            ".gitattributes",
+            "train_config.json",
+            "optimizer.safetensors",
+        ] {
             assert!(!wanted(f), "{f}");
         }
     }

@@ -21,7 +21,10 @@ fn parse(bytes: &[u8]) -> Result<NpyArray> {
     }
     let (header_len, header_start) = match bytes[6] {
         1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 if bytes.len() >= 12 => (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12),
+        2 | 3 if bytes.len() >= 12 => (
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+            12,
+        ),
         v => bail!("unsupported .npy version {v}"),
     };
     let header = bytes
@@ -30,7 +33,9 @@ fn parse(bytes: &[u8]) -> Result<NpyArray> {
     let header = std::str::from_utf8(header).context("header is not text")?;
     let field = |name: &str| -> Result<&str> {
         let key = format!("'{name}':");
-        let at = header.find(&key).with_context(|| format!("header has no `{name}`"))?;
+        let at = header
+            .find(&key)
+            .with_context(|| format!("header has no `{name}`"))?;
         Ok(header[at + key.len()..].trim_start())
     };
     let descr = field("descr")?;
@@ -39,7 +44,10 @@ fn parse(bytes: &[u8]) -> Result<NpyArray> {
     } else if descr.starts_with("'<f8'") {
         8
     } else {
-        bail!("dtype {} is not little-endian float32 or float64", descr.split(',').next().unwrap_or(descr));
+        bail!(
+            "dtype {} is not little-endian float32 or float64",
+            descr.split(',').next().unwrap_or(descr)
+        );
     };
     if field("fortran_order")?.starts_with("True") {
         bail!("Fortran-ordered arrays are not supported; save with np.ascontiguousarray");
@@ -55,10 +63,16 @@ fn parse(bytes: &[u8]) -> Result<NpyArray> {
     let count: usize = shape.iter().product();
     let body = &bytes[header_start + header_len..];
     if body.len() != count * width {
-        bail!("holds {} bytes of data, shape {shape:?} needs {}", body.len(), count * width);
+        bail!(
+            "holds {} bytes of data, shape {shape:?} needs {}",
+            body.len(),
+            count * width
+        );
     }
     let data = if width == 4 {
-        body.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+        body.chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect()
     } else {
         body.chunks_exact(8)
             .map(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32)

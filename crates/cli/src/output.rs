@@ -7,18 +7,26 @@ use anyhow::{Context, Result};
 /// Writes `bytes` to a sibling temporary file and renames it into place, so an interrupted
 /// run never leaves a truncated output behind.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    let file_name = path.file_name().with_context(|| format!("{}: not a file path", path.display()))?;
+    let file_name = path
+        .file_name()
+        .with_context(|| format!("{}: not a file path", path.display()))?;
     let tmp = path.with_file_name(format!(".{}.partial", file_name.to_string_lossy()));
     std::fs::write(&tmp, bytes).with_context(|| format!("{}: cannot write", path.display()))?;
     std::fs::rename(&tmp, path).with_context(|| {
         let _ = std::fs::remove_file(&tmp);
-        format!("{}: cannot move the finished file into place", path.display())
+        format!(
+            "{}: cannot move the finished file into place",
+            path.display()
+        )
     })
 }
 
 /// f32 tensors as a safetensors file, written atomically.
 pub fn write_safetensors(path: &Path, tensors: &[(&str, Vec<usize>, &[f32])]) -> Result<()> {
-    let bytes: Vec<Vec<u8>> = tensors.iter().map(|(_, _, v)| v.iter().flat_map(|x| x.to_le_bytes()).collect()).collect();
+    let bytes: Vec<Vec<u8>> = tensors
+        .iter()
+        .map(|(_, _, v)| v.iter().flat_map(|x| x.to_le_bytes()).collect())
+        .collect();
     let views = tensors
         .iter()
         .zip(&bytes)
@@ -49,7 +57,10 @@ pub fn chunk_table(actions: &[f32], action_dim: usize, horizon: usize) -> String
         }
         out.push('\n');
         if i + 1 == horizon {
-            out.push_str(&format!("───────┼{} execution horizon = {horizon}\n", "─".repeat(9 * action_dim)));
+            out.push_str(&format!(
+                "───────┼{} execution horizon = {horizon}\n",
+                "─".repeat(9 * action_dim)
+            ));
         }
     }
     out
@@ -58,6 +69,9 @@ pub fn chunk_table(actions: &[f32], action_dim: usize, horizon: usize) -> String
 /// Rows of `values` (row-major, `cols` wide) as nested JSON arrays.
 pub fn json_rows(values: &[f32], cols: usize) -> serde_json::Value {
     serde_json::Value::Array(
-        values.chunks_exact(cols.max(1)).map(|row| serde_json::json!(row)).collect(),
+        values
+            .chunks_exact(cols.max(1))
+            .map(|row| serde_json::json!(row))
+            .collect(),
     )
 }

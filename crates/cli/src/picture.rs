@@ -47,7 +47,11 @@ pub fn write(path: &Path, capture: &AttentionCapture, notes: &Annotations) -> Re
 /// The PNG file's bytes.
 pub fn render(capture: &AttentionCapture, notes: &Annotations) -> Result<Vec<u8>> {
     let Some(block) = capture.step(notes.step) else {
-        bail!("denoising step {} was not captured (captured: {:?})", notes.step, capture.steps);
+        bail!(
+            "denoising step {} was not captured (captured: {:?})",
+            notes.step,
+            capture.steps
+        );
     };
     let (p, keys) = (capture.queries, capture.keys);
     let layout = &capture.layout;
@@ -77,7 +81,11 @@ pub fn render(capture: &AttentionCapture, notes: &Annotations) -> Result<Vec<u8>
     // Key blocks and their drawn widths.
     let mut blocks: Vec<(String, Range<usize>, usize)> = Vec::new();
     for (i, slot) in layout.camera_slots.iter().enumerate() {
-        let name = notes.cameras.get(i).cloned().unwrap_or_else(|| format!("camera {i}"));
+        let name = notes
+            .cameras
+            .get(i)
+            .cloned()
+            .unwrap_or_else(|| format!("camera {i}"));
         blocks.push((name, slot.clone(), 150));
     }
     let tokens = layout.token_slots.clone();
@@ -88,7 +96,11 @@ pub fn render(capture: &AttentionCapture, notes: &Annotations) -> Result<Vec<u8>
         .filter(|(_, r, _)| !r.is_empty())
         .map(|(name, r, target)| {
             let per = (target / r.len()).max(1);
-            let width = if r.len() >= target { target } else { per * r.len() };
+            let width = if r.len() >= target {
+                target
+            } else {
+                per * r.len()
+            };
             (name, r, width)
         })
         .collect();
@@ -120,8 +132,18 @@ pub fn render(capture: &AttentionCapture, notes: &Annotations) -> Result<Vec<u8>
         ),
         INK,
     );
-    c.text(x0, MARGIN + LINE + 6, "action queries -> vision | language | action keys", INK);
-    c.text(x1, MARGIN + LINE + 6, "action self-attention s (rows normalised)", INK);
+    c.text(
+        x0,
+        MARGIN + LINE + 6,
+        "action queries -> vision | language | action keys",
+        INK,
+    );
+    c.text(
+        x1,
+        MARGIN + LINE + 6,
+        "action self-attention s (rows normalised)",
+        INK,
+    );
 
     // Left panel.
     let max_left = mean.iter().cloned().fold(0.0, f64::max);
@@ -140,7 +162,10 @@ pub fn render(capture: &AttentionCapture, notes: &Annotations) -> Result<Vec<u8>
         let max_chars = (*w / (4 * SCALE)).max(1);
         let label: String = name.chars().take(max_chars).collect();
         c.text(x, y0 + panel_h + 4, &label, INK);
-        let keys_label: String = format!("{} keys", range.len()).chars().take(max_chars).collect();
+        let keys_label: String = format!("{} keys", range.len())
+            .chars()
+            .take(max_chars)
+            .collect();
         c.text(x, y0 + panel_h + 4 + LINE, &keys_label, GREY);
         x += w;
         if bi + 1 < blocks.len() {
@@ -156,14 +181,30 @@ pub fn render(capture: &AttentionCapture, notes: &Annotations) -> Result<Vec<u8>
     let max_s = s.iter().cloned().fold(0.0, f64::max);
     for i in 0..p {
         for j in 0..p {
-            c.fill(x1 + j * cell, y0 + i * cell, cell, cell, colour(s[i * p + j], max_s));
+            c.fill(
+                x1 + j * cell,
+                y0 + i * cell,
+                cell,
+                cell,
+                colour(s[i * p + j], max_s),
+            );
         }
     }
     let n = notes.horizon.min(p);
     c.fill(x1 + n * cell, y0 - 4, 2, panel_h + 8, MARK);
     c.dashed_h(x1, x1 + p * cell, y0 + n * cell, MARK);
-    c.text(x1 + n * cell + 4, y0 + panel_h + 4, &format!("n = {n}"), MARK);
-    c.text(x1, y0 + panel_h + 4 + LINE, &format!("action keys 0..{}", p - 1), GREY);
+    c.text(
+        x1 + n * cell + 4,
+        y0 + panel_h + 4,
+        &format!("n = {n}"),
+        MARK,
+    );
+    c.text(
+        x1,
+        y0 + panel_h + 4 + LINE,
+        &format!("action keys 0..{}", p - 1),
+        GREY,
+    );
 
     // Legend strip.
     let lx = x0;
@@ -175,9 +216,25 @@ pub fn render(capture: &AttentionCapture, notes: &Annotations) -> Result<Vec<u8>
     c.text(lx, legend_y + LINE + 4, "1e-3 x max", INK);
     c.text(lx + lw - 3 * 4 * SCALE, legend_y + LINE + 4, "max", INK);
     c.fill(lx + lw + 30, legend_y, 3 * LINE, LINE, ZERO);
-    c.text(lx + lw + 30 + 3 * LINE + 8, legend_y + 2, "exactly 0 (masked camera, padding)", INK);
-    c.fill(lx + lw + 30, legend_y + LINE + 4 + LINE / 2, 3 * LINE, 2, MARK);
-    c.text(lx + lw + 30 + 3 * LINE + 8, legend_y + LINE + 6, "execution horizon n (log colour scale, per panel)", INK);
+    c.text(
+        lx + lw + 30 + 3 * LINE + 8,
+        legend_y + 2,
+        "exactly 0 (masked camera, padding)",
+        INK,
+    );
+    c.fill(
+        lx + lw + 30,
+        legend_y + LINE + 4 + LINE / 2,
+        3 * LINE,
+        2,
+        MARK,
+    );
+    c.text(
+        lx + lw + 30 + 3 * LINE + 8,
+        legend_y + LINE + 6,
+        "execution horizon n (log colour scale, per panel)",
+        INK,
+    );
 
     c.png()
 }
@@ -268,7 +325,13 @@ impl Canvas {
             for (row, bits) in glyph.iter().enumerate() {
                 for col in 0..3 {
                     if bits & (0b100 >> col) != 0 {
-                        self.fill(x + n * 4 * SCALE + col * SCALE, y + row * SCALE, SCALE, SCALE, rgb);
+                        self.fill(
+                            x + n * 4 * SCALE + col * SCALE,
+                            y + row * SCALE,
+                            SCALE,
+                            SCALE,
+                            rgb,
+                        );
                     }
                 }
             }
@@ -280,7 +343,10 @@ impl Canvas {
             .context("picture buffer has the wrong size")?;
         let mut bytes = Vec::new();
         image
-            .write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+            .write_to(
+                &mut std::io::Cursor::new(&mut bytes),
+                image::ImageFormat::Png,
+            )
             .context("cannot encode the attention picture as PNG")?;
         Ok(bytes)
     }
@@ -351,8 +417,13 @@ mod tests {
     fn renders_a_png_for_a_small_capture() {
         let (p, prefix) = (6, 10);
         let keys = prefix + p;
-        let weights: Vec<f32> = (0..2 * 2 * p * keys).map(|i| ((i % 7) as f32 + 0.5) / 100.0).collect();
-        let action_weights = weights.chunks_exact(keys).flat_map(|row| row[prefix..].to_vec()).collect();
+        let weights: Vec<f32> = (0..2 * 2 * p * keys)
+            .map(|i| ((i % 7) as f32 + 0.5) / 100.0)
+            .collect();
+        let action_weights = weights
+            .chunks_exact(keys)
+            .flat_map(|row| row[prefix..].to_vec())
+            .collect();
         let capture = AttentionCapture {
             steps: vec![2],
             layers: 2,
@@ -379,6 +450,9 @@ mod tests {
         let png = render(&capture, &notes).unwrap();
         assert_eq!(&png[1..4], b"PNG");
         let missing = Annotations { step: 5, ..notes };
-        assert!(render(&capture, &missing).unwrap_err().to_string().contains("step 5 was not captured"));
+        assert!(render(&capture, &missing)
+            .unwrap_err()
+            .to_string()
+            .contains("step 5 was not captured"));
     }
 }

@@ -33,8 +33,8 @@ use vla_policy::{Precision, RobotPolicy};
 use vla_preprocess::RgbImage;
 use vla_server::codec::DKind;
 use vla_server::{
-    ImageLayout, InputFeature, Metadata, Observation, PolicyError, PolicyReply, ServeConfig, ServedPolicy, Server,
-    ShutdownHandle, Value, DEFAULT_MAX_MESSAGE_BYTES,
+    ImageLayout, InputFeature, Metadata, Observation, PolicyError, PolicyReply, ServeConfig,
+    ServedPolicy, Server, ShutdownHandle, Value, DEFAULT_MAX_MESSAGE_BYTES,
 };
 
 use crate::model_source;
@@ -71,18 +71,31 @@ pub struct ServeArgs {
 pub fn run(args: ServeArgs) -> Result<()> {
     let dir = model_source::resolve(&args.model)?;
     let started = Instant::now();
-    let mut policy = RobotPolicy::load(&dir, args.tokenizer.as_deref(), args.precision, &Device::Cpu)
-        .with_context(|| format!("{}: cannot load the policy", dir.display()))?;
+    let mut policy = RobotPolicy::load(
+        &dir,
+        args.tokenizer.as_deref(),
+        args.precision,
+        &Device::Cpu,
+    )
+    .with_context(|| format!("{}: cannot load the policy", dir.display()))?;
     for warning in policy.load_warnings() {
         eprintln!("warning: {warning}");
     }
     policy.set_seed(args.seed);
     let model_name = model_name(&dir);
-    let engine = Engine::new(policy, args.strategy.clone(), model_name, dir.display().to_string(), args.seed);
+    let engine = Engine::new(
+        policy,
+        args.strategy.clone(),
+        model_name,
+        dir.display().to_string(),
+        args.seed,
+    );
     let load_ms = started.elapsed().as_secs_f64() * 1e3;
 
-    let config =
-        ServeConfig { max_message_bytes: args.max_message_bytes, ..ServeConfig::new(args.host.clone(), args.port) };
+    let config = ServeConfig {
+        max_message_bytes: args.max_message_bytes,
+        ..ServeConfig::new(args.host.clone(), args.port)
+    };
     let server = Server::bind(config)?;
     let shutdown = ShutdownHandle::new();
     shutdown.install_signal_handler()?;
@@ -114,7 +127,12 @@ fn model_name(dir: &std::path::Path) -> String {
     dir.ancestors()
         .filter_map(|d| d.file_name())
         .map(|n| n.to_string_lossy().into_owned())
-        .find(|n| !matches!(n.as_str(), "checkpoint" | "checkpoints" | "pretrained_model" | "last"))
+        .find(|n| {
+            !matches!(
+                n.as_str(),
+                "checkpoint" | "checkpoints" | "pretrained_model" | "last"
+            )
+        })
         .unwrap_or_else(|| "pi05".into())
 }
 
@@ -139,9 +157,16 @@ struct Engine {
 }
 
 impl Engine {
-    fn new(policy: RobotPolicy, strategy: Strategy, model_name: String, model_dir: String, seed: u64) -> Self {
+    fn new(
+        policy: RobotPolicy,
+        strategy: Strategy,
+        model_name: String,
+        model_dir: String,
+        seed: u64,
+    ) -> Self {
         let cfg = policy.model().config();
-        let (image_size, state_dim, chunk_size) = (cfg.vision.image_size, cfg.state_dim, cfg.chunk_size);
+        let (image_size, state_dim, chunk_size) =
+            (cfg.vision.image_size, cfg.state_dim, cfg.chunk_size);
         let action_dim = policy.action_dim();
         let cameras = policy.camera_names();
         let request = strategy.request();
@@ -183,7 +208,11 @@ impl Engine {
             None if obs.contains(STATE_KEY) => Some(obs.f32_vector(STATE_KEY)?),
             None => None,
         };
-        Ok(vla_policy::Observation { images, prompt, state })
+        Ok(vla_policy::Observation {
+            images,
+            prompt,
+            state,
+        })
     }
 }
 
@@ -193,17 +222,29 @@ fn camera_image(obs: &Observation, name: &str) -> Result<RgbImage, PolicyError> 
     let image = obs.image(name)?; // shape, dtype and range checks with one-line reasons
     let (w, h) = (image.width, image.height);
     let rgb = match obs.get(name) {
-        Some(Value::NdArray(a)) if a.dtype.kind == DKind::UInt && a.dtype.size == 1 => match image.source_layout {
-            ImageLayout::Hwc => RgbImage::from_hwc(w, h, a.data.clone()),
-            ImageLayout::Chw => RgbImage::from_chw(w, h, &a.data),
-        },
-        _ => RgbImage::from_hwc(w, h, image.data.iter().map(|x| (x * 255.0).round() as u8).collect()),
+        Some(Value::NdArray(a)) if a.dtype.kind == DKind::UInt && a.dtype.size == 1 => {
+            match image.source_layout {
+                ImageLayout::Hwc => RgbImage::from_hwc(w, h, a.data.clone()),
+                ImageLayout::Chw => RgbImage::from_chw(w, h, &a.data),
+            }
+        }
+        _ => RgbImage::from_hwc(
+            w,
+            h,
+            image
+                .data
+                .iter()
+                .map(|x| (x * 255.0).round() as u8)
+                .collect(),
+        ),
     };
     rgb.map_err(|e| PolicyError::BadObservation(format!("'{name}': {e}")))
 }
 
 fn seed_value(seed: u64) -> Value {
-    i64::try_from(seed).map(Value::Int).unwrap_or(Value::UInt(seed))
+    i64::try_from(seed)
+        .map(Value::Int)
+        .unwrap_or(Value::UInt(seed))
 }
 
 fn policy_error(e: vla_policy::PolicyError) -> PolicyError {
@@ -216,8 +257,11 @@ fn policy_error(e: vla_policy::PolicyError) -> PolicyError {
 impl ServedPolicy for Engine {
     fn metadata(&self) -> Metadata {
         let s = self.image_size;
-        let mut input_features: Vec<InputFeature> =
-            self.cameras.iter().map(|c| InputFeature::new(c.clone(), "uint8", vec![s, s, 3])).collect();
+        let mut input_features: Vec<InputFeature> = self
+            .cameras
+            .iter()
+            .map(|c| InputFeature::new(c.clone(), "uint8", vec![s, s, 3]))
+            .collect();
         if let Some(n) = self.state_dim {
             input_features.push(InputFeature::new(STATE_KEY, "float32", vec![n]));
         }
@@ -237,8 +281,14 @@ impl ServedPolicy for Engine {
             extra: vec![
                 ("model_dir".into(), Value::from(self.model_dir.as_str())),
                 ("camera_features".into(), strs(&self.cameras)),
-                ("image_resolution".into(), Value::Array(vec![Value::from(s), Value::from(s)])),
-                ("strategy".into(), Value::from(self.strategy.to_string().as_str())),
+                (
+                    "image_resolution".into(),
+                    Value::Array(vec![Value::from(s), Value::from(s)]),
+                ),
+                (
+                    "strategy".into(),
+                    Value::from(self.strategy.to_string().as_str()),
+                ),
                 ("execution_horizon_per_reply".into(), Value::Bool(true)),
                 ("seed".into(), seed_value(self.seed)),
             ],
@@ -251,16 +301,22 @@ impl ServedPolicy for Engine {
         self.policy.set_seed(seed);
         let started = Instant::now();
         // RobotPolicy's ChunkPolicy impl attaches what the strategy asked for (attention, samples).
-        let chunk = ChunkPolicy::predict(&mut self.policy, &observation, &self.request).map_err(policy_error)?;
+        let chunk = ChunkPolicy::predict(&mut self.policy, &observation, &self.request)
+            .map_err(policy_error)?;
         self.next_seed = seed.wrapping_add(1);
         let infer_ms = started.elapsed().as_secs_f64() * 1e3;
         let started = Instant::now();
-        let decision =
-            self.strategy.decide(&chunk).map_err(|e| PolicyError::Internal(format!("horizon strategy: {e}")))?;
+        let decision = self
+            .strategy
+            .decide(&chunk)
+            .map_err(|e| PolicyError::Internal(format!("horizon strategy: {e}")))?;
         let horizon_ms = started.elapsed().as_secs_f64() * 1e3;
         let mut reply = PolicyReply::new(chunk.actions, chunk.prediction_horizon, chunk.action_dim)
             .with_execution_horizon(decision.horizon);
-        reply.policy_timing = vec![("infer_ms".into(), infer_ms), ("horizon_ms".into(), horizon_ms)];
+        reply.policy_timing = vec![
+            ("infer_ms".into(), infer_ms),
+            ("horizon_ms".into(), horizon_ms),
+        ];
         reply.extra = vec![("noise_seed".into(), seed_value(seed))];
         Ok(reply)
     }

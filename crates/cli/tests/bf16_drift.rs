@@ -26,13 +26,22 @@ fn actions(precision: &str) -> Vec<f32> {
         .args(["--precision", precision, "--json"])
         .output()
         .expect("run vla");
-    assert!(out.status.success(), "vla infer --precision {precision}: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "vla infer --precision {precision}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
     json["actions"]
         .as_array()
         .expect("actions")
         .iter()
-        .flat_map(|row| row.as_array().expect("row").iter().map(|v| v.as_f64().expect("number") as f32))
+        .flat_map(|row| {
+            row.as_array()
+                .expect("row")
+                .iter()
+                .map(|v| v.as_f64().expect("number") as f32)
+        })
         .collect()
 }
 
@@ -42,11 +51,21 @@ fn bf16_actions_stay_close_to_f32() {
     let bf16_actions = actions("bf16");
     assert_eq!(f32_actions.len(), bf16_actions.len());
     assert!(!f32_actions.is_empty());
-    let drift = f32_actions.iter().zip(&bf16_actions).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    let drift = f32_actions
+        .iter()
+        .zip(&bf16_actions)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
     let scale = f32_actions.iter().map(|a| a.abs()).fold(0.0f32, f32::max);
     eprintln!("bf16 drift: max |Δ| = {drift:.3e} (max |action| {scale:.3})");
     assert!(drift.is_finite(), "bf16 actions are not finite");
-    assert!(drift <= BOUND, "bf16 drifts {drift} from f32 (bound {BOUND})");
+    assert!(
+        drift <= BOUND,
+        "bf16 drifts {drift} from f32 (bound {BOUND})"
+    );
     // bf16 must actually differ a little: identical output would mean the bf16 path is not taken.
-    assert!(drift > 0.0, "bf16 and f32 actions are identical: is --precision bf16 ignored?");
+    assert!(
+        drift > 0.0,
+        "bf16 and f32 actions are identical: is --precision bf16 ignored?"
+    );
 }

@@ -22,8 +22,15 @@ fn write_npy(path: &Path, descr: &str, shape: &[usize], body: Vec<u8>) {
 }
 
 fn vla(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_vla")).args(args).output().unwrap();
-    (out.status.success(), String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
+    let out = Command::new(env!("CARGO_BIN_EXE_vla"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
 }
 
 fn horizon_json(path: &Path, extra: &[&str]) -> serde_json::Value {
@@ -38,9 +45,20 @@ fn horizon_json(path: &Path, extra: &[&str]) -> serde_json::Value {
 fn reduced_matrix_f64_gives_the_hand_computed_horizons() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("s.npy");
-    write_npy(&path, "<f8", &[5, 5], TIED.iter().flat_map(|v| v.to_le_bytes()).collect());
-    assert_eq!(horizon_json(&path, &[]), serde_json::json!({"horizon": 3, "forward": 3, "backward": 1}));
-    assert_eq!(horizon_json(&path, &["--q", "0.4"]), serde_json::json!({"horizon": 5, "forward": 5, "backward": 3}));
+    write_npy(
+        &path,
+        "<f8",
+        &[5, 5],
+        TIED.iter().flat_map(|v| v.to_le_bytes()).collect(),
+    );
+    assert_eq!(
+        horizon_json(&path, &[]),
+        serde_json::json!({"horizon": 3, "forward": 3, "backward": 1})
+    );
+    assert_eq!(
+        horizon_json(&path, &["--q", "0.4"]),
+        serde_json::json!({"horizon": 5, "forward": 5, "backward": 3})
+    );
 }
 
 #[test]
@@ -57,8 +75,16 @@ fn capture_f32_with_prefix_keys_gives_the_same_horizon() {
     }
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("capture.npy");
-    write_npy(&path, "<f4", &[layers, 1, p, keys], capture.iter().flat_map(|v| v.to_le_bytes()).collect());
-    assert_eq!(horizon_json(&path, &[]), serde_json::json!({"horizon": 3, "forward": 3, "backward": 1}));
+    write_npy(
+        &path,
+        "<f4",
+        &[layers, 1, p, keys],
+        capture.iter().flat_map(|v| v.to_le_bytes()).collect(),
+    );
+    assert_eq!(
+        horizon_json(&path, &[]),
+        serde_json::json!({"horizon": 3, "forward": 3, "backward": 1})
+    );
 }
 
 #[test]
@@ -66,11 +92,31 @@ fn bad_attention_files_are_one_line_errors() {
     let dir = tempfile::tempdir().unwrap();
     let cases: Vec<(&str, Box<dyn Fn(&Path)>, &str)> = vec![
         ("missing.npy", Box::new(|_| {}), "cannot read"),
-        ("text.npy", Box::new(|p| std::fs::write(p, "not numpy").unwrap()), "missing the \\x93NUMPY magic"),
-        ("ints.npy", Box::new(|p| write_npy(p, "<i8", &[2, 2], vec![0; 32])), "is not little-endian float32 or float64"),
-        ("short.npy", Box::new(|p| write_npy(p, "<f4", &[5, 5], vec![0; 40])), "holds 40 bytes of data"),
-        ("rect.npy", Box::new(|p| write_npy(p, "<f4", &[2, 3], vec![0; 24])), "neither a square p×p matrix"),
-        ("zeros.npy", Box::new(|p| write_npy(p, "<f4", &[3, 3], vec![0; 36])), "row"),
+        (
+            "text.npy",
+            Box::new(|p| std::fs::write(p, "not numpy").unwrap()),
+            "missing the \\x93NUMPY magic",
+        ),
+        (
+            "ints.npy",
+            Box::new(|p| write_npy(p, "<i8", &[2, 2], vec![0; 32])),
+            "is not little-endian float32 or float64",
+        ),
+        (
+            "short.npy",
+            Box::new(|p| write_npy(p, "<f4", &[5, 5], vec![0; 40])),
+            "holds 40 bytes of data",
+        ),
+        (
+            "rect.npy",
+            Box::new(|p| write_npy(p, "<f4", &[2, 3], vec![0; 24])),
+            "neither a square p×p matrix",
+        ),
+        (
+            "zeros.npy",
+            Box::new(|p| write_npy(p, "<f4", &[3, 3], vec![0; 36])),
+            "row",
+        ),
     ];
     for (name, make, expected) in cases {
         let path = dir.path().join(name);
@@ -79,7 +125,10 @@ fn bad_attention_files_are_one_line_errors() {
         assert!(!ok, "{name} should fail");
         assert_eq!(stderr.lines().count(), 1, "{name}: not one line: {stderr}");
         assert!(stderr.starts_with("error: "), "{name}: {stderr}");
-        assert!(stderr.contains(expected), "{name}: `{expected}` not in {stderr}");
+        assert!(
+            stderr.contains(expected),
+            "{name}: `{expected}` not in {stderr}"
+        );
         assert!(!stderr.contains("panicked"), "{name}: {stderr}");
     }
 }

@@ -30,13 +30,26 @@ fn vla_env(args: &[&str], env: &[(&str, &str)]) -> (Option<i32>, String, String)
         cmd.env(k, v);
     }
     let out = cmd.output().expect("run vla");
-    (out.status.code(), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
 }
 
 fn infer(model: &str, extra: &[&str], env: &[(&str, &str)]) -> (Option<i32>, String, String) {
     let image = example();
-    let mut args =
-        vec!["infer", "--model", model, "--image", &image, "--prompt", "pick up the red block", "--state", "0,0,0,0,0,0,0,0"];
+    let mut args = vec![
+        "infer",
+        "--model",
+        model,
+        "--image",
+        &image,
+        "--prompt",
+        "pick up the red block",
+        "--state",
+        "0,0,0,0,0,0,0,0",
+    ];
     args.extend_from_slice(extra);
     vla_env(&args, env)
 }
@@ -62,7 +75,13 @@ fn actions(v: &serde_json::Value) -> Vec<Vec<f64>> {
         .as_array()
         .unwrap()
         .iter()
-        .map(|row| row.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect())
+        .map(|row| {
+            row.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect()
+        })
         .collect()
 }
 
@@ -71,7 +90,10 @@ fn readme_command_prints_the_table_and_a_horizon() {
     let out = ok(&demo_str(), &[]);
     assert!(out.contains("  step │"), "{out}");
     assert!(out.contains("   49 │"), "50 rows: {out}");
-    assert!(out.contains("chunk 50 × 7 · strategy autohorizon · execution horizon "), "{out}");
+    assert!(
+        out.contains("chunk 50 × 7 · strategy autohorizon · execution horizon "),
+        "{out}"
+    );
     assert!(out.contains("timings: load "), "{out}");
 }
 
@@ -80,7 +102,9 @@ fn json_has_actions_and_horizon() {
     let v = json(&[]);
     let a = actions(&v);
     assert_eq!(a.len(), 50);
-    assert!(a.iter().all(|row| row.len() == 7 && row.iter().all(|x| x.is_finite())));
+    assert!(a
+        .iter()
+        .all(|row| row.len() == 7 && row.iter().all(|x| x.is_finite())));
     let h = v["horizon"].as_u64().unwrap();
     assert!((1..=50).contains(&h), "{h}");
     assert!(v["forward"].is_u64() && v["backward"].is_u64());
@@ -100,24 +124,44 @@ fn seeds_reproduce_and_differ() {
 fn noise_file_is_used() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("noise.npy");
-    let noise: Vec<f32> = (0..50 * 32).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
+    let noise: Vec<f32> = (0..50 * 32)
+        .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)
+        .collect();
     std::fs::write(&path, npy_f32(&[50, 32], &noise)).unwrap();
     let p = path.to_str().unwrap();
     let with_file_seed0 = actions(&json(&["--noise", p, "--seed", "0"]));
     let with_file_seed9 = actions(&json(&["--noise", p, "--seed", "9"]));
-    assert_eq!(with_file_seed0, with_file_seed9, "the file's noise, not the seed's");
-    assert_ne!(with_file_seed0, actions(&json(&["--seed", "0"])), "the file changes the chunk");
+    assert_eq!(
+        with_file_seed0, with_file_seed9,
+        "the file's noise, not the seed's"
+    );
+    assert_ne!(
+        with_file_seed0,
+        actions(&json(&["--seed", "0"])),
+        "the file changes the chunk"
+    );
 }
 
 #[test]
 fn attention_png_is_written() {
     let dir = tempfile::tempdir().unwrap();
     let png = dir.path().join("attention.png");
-    let out = ok(&demo_str(), &["--attention-png", png.to_str().unwrap(), "--strategy", "static:10"]);
+    let out = ok(
+        &demo_str(),
+        &[
+            "--attention-png",
+            png.to_str().unwrap(),
+            "--strategy",
+            "static:10",
+        ],
+    );
     assert!(out.contains("execution horizon 10"), "{out}");
     let bytes = std::fs::read(&png).unwrap();
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
-    let (w, h) = (u32::from_be_bytes(bytes[16..20].try_into().unwrap()), u32::from_be_bytes(bytes[20..24].try_into().unwrap()));
+    let (w, h) = (
+        u32::from_be_bytes(bytes[16..20].try_into().unwrap()),
+        u32::from_be_bytes(bytes[20..24].try_into().unwrap()),
+    );
     assert!(w > 600 && h > 300, "{w}×{h}");
 }
 
@@ -157,7 +201,11 @@ fn hub_id_resolves_from_a_warm_cache_offline() {
     let (code, _, stderr) = infer(
         "lerobot/pi05_demo",
         &[],
-        &[("HF_HOME", "/no/such/home"), ("HF_HUB_CACHE", home.path().join("hub").to_str().unwrap()), ("HF_HUB_OFFLINE", "1")],
+        &[
+            ("HF_HOME", "/no/such/home"),
+            ("HF_HUB_CACHE", home.path().join("hub").to_str().unwrap()),
+            ("HF_HUB_OFFLINE", "1"),
+        ],
     );
     assert_eq!(code, Some(0), "{stderr}");
 }
@@ -166,7 +214,11 @@ fn hub_id_resolves_from_a_warm_cache_offline() {
 fn hub_id_with_a_cold_cache_offline_says_what_to_download() {
     let home = tempfile::tempdir().unwrap();
     let hf_home = home.path().to_str().unwrap();
-    let (code, stdout, stderr) = infer("lerobot/pi05_libero", &[], &[("HF_HOME", hf_home), ("HF_HUB_OFFLINE", "1")]);
+    let (code, stdout, stderr) = infer(
+        "lerobot/pi05_libero",
+        &[],
+        &[("HF_HOME", hf_home), ("HF_HUB_OFFLINE", "1")],
+    );
     assert_eq!(code, Some(1), "{stdout}");
     let expected = format!(
         "error: lerobot/pi05_libero: not in the local cache ({hf_home}/hub/models--lerobot--pi05_libero); \
@@ -179,7 +231,10 @@ fn hub_id_with_a_cold_cache_offline_says_what_to_download() {
     assert_eq!(code, Some(1));
     let line = stderr.trim_end();
     assert_eq!(line.lines().count(), 1, "{line}");
-    assert!(line.starts_with(expected.trim_end_matches(" [HF_HUB_OFFLINE is set]")), "{line}");
+    assert!(
+        line.starts_with(expected.trim_end_matches(" [HF_HUB_OFFLINE is set]")),
+        "{line}"
+    );
     assert!(line.contains("[hub unreachable: "), "{line}");
 }
 
@@ -188,7 +243,15 @@ fn hub_cache_missing_the_weights_is_not_a_checkpoint() {
     let home = tempfile::tempdir().unwrap();
     fake_cache(home.path(), "abc", &["model.safetensors"]);
     let hf_home = home.path().to_str().unwrap();
-    let (code, _, stderr) = infer("lerobot/pi05_demo", &[], &[("HF_HOME", hf_home), ("HF_HUB_OFFLINE", "1")]);
+    let (code, _, stderr) = infer(
+        "lerobot/pi05_demo",
+        &[],
+        &[("HF_HOME", hf_home), ("HF_HUB_OFFLINE", "1")],
+    );
     assert_eq!(code, Some(1));
-    assert!(stderr.contains("not in the local cache") && stderr.contains("(cached snapshot lacks model.safetensors)"), "{stderr}");
+    assert!(
+        stderr.contains("not in the local cache")
+            && stderr.contains("(cached snapshot lacks model.safetensors)"),
+        "{stderr}"
+    );
 }

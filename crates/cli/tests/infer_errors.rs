@@ -20,7 +20,11 @@ fn vla(args: &[&str]) -> (Option<i32>, String, String) {
         .env("HF_ENDPOINT", "http://127.0.0.1:9")
         .output()
         .expect("run vla");
-    (out.status.code(), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
 }
 
 /// Runs `vla infer --model weights/demo ARGS`, checks the failure shape and returns the line.
@@ -29,10 +33,20 @@ fn fails(args: &[&str]) -> String {
     let mut all = vec!["infer", "--model", model.to_str().unwrap()];
     all.extend_from_slice(args);
     let (code, stdout, stderr) = vla(&all);
-    assert!(matches!(code, Some(c) if c != 0), "exit {code:?} for {args:?}\nstdout: {stdout}\nstderr: {stderr}");
-    assert!(!stderr.contains("panicked") && !stderr.contains("backtrace"), "panic for {args:?}: {stderr}");
+    assert!(
+        matches!(code, Some(c) if c != 0),
+        "exit {code:?} for {args:?}\nstdout: {stdout}\nstderr: {stderr}"
+    );
+    assert!(
+        !stderr.contains("panicked") && !stderr.contains("backtrace"),
+        "panic for {args:?}: {stderr}"
+    );
     let lines: Vec<&str> = stderr.trim_end().lines().collect();
-    assert_eq!(lines.len(), 1, "want one stderr line for {args:?}, got: {stderr}");
+    assert_eq!(
+        lines.len(),
+        1,
+        "want one stderr line for {args:?}, got: {stderr}"
+    );
     assert!(lines[0].starts_with("error: "), "{stderr}");
     lines[0].to_string()
 }
@@ -45,29 +59,64 @@ const STATE: &str = "0,0,0,0,0,0,0,0";
 
 #[test]
 fn unreadable_image_is_named() {
-    let line = fails(&["--image", "/no/such/frame.png", "--prompt", "pick", "--state", STATE]);
+    let line = fails(&[
+        "--image",
+        "/no/such/frame.png",
+        "--prompt",
+        "pick",
+        "--state",
+        STATE,
+    ]);
     assert!(line.contains("/no/such/frame.png"), "{line}");
 
     let dir = tempfile::tempdir().unwrap();
     let not_image = dir.path().join("notes.png");
     std::fs::write(&not_image, "not a picture").unwrap();
-    let line = fails(&["--image", not_image.to_str().unwrap(), "--prompt", "pick", "--state", STATE]);
+    let line = fails(&[
+        "--image",
+        not_image.to_str().unwrap(),
+        "--prompt",
+        "pick",
+        "--state",
+        STATE,
+    ]);
     assert!(line.contains("notes.png"), "{line}");
 }
 
 #[test]
 fn wrong_state_length_says_expected_and_got() {
-    let line = fails(&["--image", &example(), "--prompt", "pick", "--state", "1,2,3"]);
-    assert!(line.contains("3 values") && line.contains("expects 8"), "{line}");
+    let line = fails(&[
+        "--image",
+        &example(),
+        "--prompt",
+        "pick",
+        "--state",
+        "1,2,3",
+    ]);
+    assert!(
+        line.contains("3 values") && line.contains("expects 8"),
+        "{line}"
+    );
 }
 
 #[test]
 fn non_finite_state_is_refused() {
-    for (state, what) in [("0,0,NaN,0,0,0,0,0", "NaN"), ("0,0,0,inf,0,0,0,0", "inf"), ("0,0,0,0,0,0,0,-inf", "-inf")] {
+    for (state, what) in [
+        ("0,0,NaN,0,0,0,0,0", "NaN"),
+        ("0,0,0,inf,0,0,0,0", "inf"),
+        ("0,0,0,0,0,0,0,-inf", "-inf"),
+    ] {
         let line = fails(&["--image", &example(), "--prompt", "pick", "--state", state]);
         assert!(line.contains(what) && line.contains("finite"), "{line}");
     }
-    let line = fails(&["--image", &example(), "--prompt", "pick", "--state", "0,0,x,0,0,0,0,0"]);
+    let line = fails(&[
+        "--image",
+        &example(),
+        "--prompt",
+        "pick",
+        "--state",
+        "0,0,x,0,0,0,0,0",
+    ]);
     assert!(line.contains("`x` is not a number"), "{line}");
 }
 
@@ -84,14 +133,20 @@ fn unknown_camera_lists_the_known_ones() {
     let spec = format!("top_cam={}", example());
     let line = fails(&["--image", &spec, "--prompt", "pick", "--state", STATE]);
     assert!(line.contains("unknown camera `top_cam`"), "{line}");
-    assert!(line.contains("base_0_rgb, left_wrist_0_rgb, right_wrist_0_rgb"), "{line}");
+    assert!(
+        line.contains("base_0_rgb, left_wrist_0_rgb, right_wrist_0_rgb"),
+        "{line}"
+    );
 }
 
 #[test]
 fn missing_checkpoint_directory() {
     let (code, _, stderr) = vla(&["infer", "--model", "/no/such/ckpt", "--prompt", "x"]);
     assert_eq!(code, Some(1));
-    assert_eq!(stderr.trim_end(), "error: /no/such/ckpt: no such checkpoint directory");
+    assert_eq!(
+        stderr.trim_end(),
+        "error: /no/such/ckpt: no such checkpoint directory"
+    );
 }
 
 // ---- the --inputs contract -------------------------------------------------------------
@@ -101,25 +156,51 @@ fn missing_checkpoint_directory() {
 fn inputs_file(dir: &Path, skip: &str, noise: Option<&[usize]>) -> PathBuf {
     use safetensors::tensor::TensorView;
     use safetensors::Dtype;
-    let image: Vec<u8> = (0..3 * 224 * 224).flat_map(|i| ((i % 200) as f32 / 100.0 - 1.0).to_le_bytes()).collect();
+    let image: Vec<u8> = (0..3 * 224 * 224)
+        .flat_map(|i| ((i % 200) as f32 / 100.0 - 1.0).to_le_bytes())
+        .collect();
     let one = [1u8];
-    let tokens: Vec<u8> = (0..48i64).flat_map(|i| (if i < 10 { 2 + i * 7 } else { 0 }).to_le_bytes()).collect();
+    let tokens: Vec<u8> = (0..48i64)
+        .flat_map(|i| (if i < 10 { 2 + i * 7 } else { 0 }).to_le_bytes())
+        .collect();
     let mask: Vec<u8> = (0..48).map(|i| u8::from(i < 10)).collect();
     let noise_bytes: Vec<u8> = noise
-        .map(|s| (0..s.iter().product::<usize>()).flat_map(|i| ((i % 13) as f32 / 6.0 - 1.0).to_le_bytes()).collect())
+        .map(|s| {
+            (0..s.iter().product::<usize>())
+                .flat_map(|i| ((i % 13) as f32 / 6.0 - 1.0).to_le_bytes())
+                .collect()
+        })
         .unwrap_or_default();
     let mut views = Vec::new();
     for i in 0..3 {
-        views.push((format!("image{i}"), TensorView::new(Dtype::F32, vec![1, 3, 224, 224], &image).unwrap()));
-        views.push((format!("image_mask{i}"), TensorView::new(Dtype::U8, vec![1], &one).unwrap()));
+        views.push((
+            format!("image{i}"),
+            TensorView::new(Dtype::F32, vec![1, 3, 224, 224], &image).unwrap(),
+        ));
+        views.push((
+            format!("image_mask{i}"),
+            TensorView::new(Dtype::U8, vec![1], &one).unwrap(),
+        ));
     }
-    views.push(("tokens".into(), TensorView::new(Dtype::I64, vec![1, 48], &tokens).unwrap()));
-    views.push(("token_mask".into(), TensorView::new(Dtype::U8, vec![1, 48], &mask).unwrap()));
+    views.push((
+        "tokens".into(),
+        TensorView::new(Dtype::I64, vec![1, 48], &tokens).unwrap(),
+    ));
+    views.push((
+        "token_mask".into(),
+        TensorView::new(Dtype::U8, vec![1, 48], &mask).unwrap(),
+    ));
     if let Some(shape) = noise {
-        views.push(("noise".into(), TensorView::new(Dtype::F32, shape.to_vec(), &noise_bytes).unwrap()));
+        views.push((
+            "noise".into(),
+            TensorView::new(Dtype::F32, shape.to_vec(), &noise_bytes).unwrap(),
+        ));
     }
     views.retain(|(name, _)| name != skip);
-    let path = dir.join(format!("inputs_{skip}_{}.safetensors", noise.map(|s| s.len()).unwrap_or(0)));
+    let path = dir.join(format!(
+        "inputs_{skip}_{}.safetensors",
+        noise.map(|s| s.len()).unwrap_or(0)
+    ));
     std::fs::write(&path, safetensors::serialize(views, None).unwrap()).unwrap();
     path
 }
@@ -129,7 +210,14 @@ fn inputs_file_that_works() {
     let dir = tempfile::tempdir().unwrap();
     let path = inputs_file(dir.path(), "", Some(&[1, 50, 32]));
     let model = demo();
-    let (code, stdout, stderr) = vla(&["infer", "--model", model.to_str().unwrap(), "--inputs", path.to_str().unwrap(), "--json"]);
+    let (code, stdout, stderr) = vla(&[
+        "infer",
+        "--model",
+        model.to_str().unwrap(),
+        "--inputs",
+        path.to_str().unwrap(),
+        "--json",
+    ]);
     assert_eq!(code, Some(0), "{stderr}");
     let json: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
     // raw inputs give the model's padded actions: chunk × max_action_dim
@@ -144,15 +232,24 @@ fn truncated_or_foreign_inputs_file() {
     let truncated = dir.path().join("truncated.safetensors");
     std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
     let line = fails(&["--inputs", truncated.to_str().unwrap()]);
-    assert!(line.contains("truncated.safetensors") && line.contains("not a valid safetensors file"), "{line}");
+    assert!(
+        line.contains("truncated.safetensors") && line.contains("not a valid safetensors file"),
+        "{line}"
+    );
 
     let foreign = dir.path().join("inputs.npy");
     std::fs::write(&foreign, b"\x93NUMPY\x01\x00 this is not safetensors").unwrap();
     let line = fails(&["--inputs", foreign.to_str().unwrap()]);
-    assert!(line.contains("inputs.npy") && line.contains("not a valid safetensors file"), "{line}");
+    assert!(
+        line.contains("inputs.npy") && line.contains("not a valid safetensors file"),
+        "{line}"
+    );
 
     let line = fails(&["--inputs", "/no/such/inputs.safetensors"]);
-    assert!(line.contains("/no/such/inputs.safetensors") && line.contains("cannot read"), "{line}");
+    assert!(
+        line.contains("/no/such/inputs.safetensors") && line.contains("cannot read"),
+        "{line}"
+    );
 }
 
 #[test]
@@ -174,7 +271,10 @@ fn inputs_file_with_wrong_noise_shape() {
     for shape in [&[1usize, 10, 32][..], &[1, 50, 7], &[50, 32]] {
         let path = inputs_file(dir.path(), "", Some(shape));
         let line = fails(&["--inputs", path.to_str().unwrap()]);
-        assert!(line.contains("tensor `noise` has shape") && line.contains("expected [1, 50, 32]"), "{line}");
+        assert!(
+            line.contains("tensor `noise` has shape") && line.contains("expected [1, 50, 32]"),
+            "{line}"
+        );
     }
 }
 
@@ -183,6 +283,18 @@ fn noise_npy_with_wrong_shape() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("noise.npy");
     std::fs::write(&path, npy_f32(&[50, 7], &vec![0.0; 350])).unwrap();
-    let line = fails(&["--image", &example(), "--prompt", "pick", "--state", STATE, "--noise", path.to_str().unwrap()]);
-    assert!(line.contains("noise has shape [50, 7]") && line.contains("expected (50, 32)"), "{line}");
+    let line = fails(&[
+        "--image",
+        &example(),
+        "--prompt",
+        "pick",
+        "--state",
+        STATE,
+        "--noise",
+        path.to_str().unwrap(),
+    ]);
+    assert!(
+        line.contains("noise has shape [50, 7]") && line.contains("expected (50, 32)"),
+        "{line}"
+    );
 }

@@ -52,7 +52,10 @@ impl ServerGuard {
             .spawn()
             .expect("spawn vla serve");
         let stderr = child.stderr.take().unwrap();
-        let mut guard = ServerGuard { child: Some(child), addr: String::new() };
+        let mut guard = ServerGuard {
+            child: Some(child),
+            addr: String::new(),
+        };
         let (tx, rx) = mpsc::channel();
         std::thread::spawn(move || {
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
@@ -62,14 +65,19 @@ impl ServerGuard {
                 }
             }
         });
-        guard.addr = rx.recv_timeout(Duration::from_secs(120)).expect("vla serve did not print `listening on ws://…`");
+        guard.addr = rx
+            .recv_timeout(Duration::from_secs(120))
+            .expect("vla serve did not print `listening on ws://…`");
         guard
     }
 
     fn connect(&self) -> (WebSocket<TcpStream>, Value) {
         let stream = TcpStream::connect(&self.addr).expect("tcp connect");
-        stream.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
-        let (mut ws, _) = tungstenite::client(format!("ws://{}/", self.addr), stream).expect("ws handshake");
+        stream
+            .set_read_timeout(Some(Duration::from_secs(60)))
+            .unwrap();
+        let (mut ws, _) =
+            tungstenite::client(format!("ws://{}/", self.addr), stream).expect("ws handshake");
         let meta = match ws.read().expect("metadata frame") {
             Message::Binary(b) => vla_server::codec::decode(&b).expect("metadata decodes"),
             other => panic!("expected binary metadata, got {other:?}"),
@@ -80,7 +88,11 @@ impl ServerGuard {
     /// SIGTERM, then the exit status (within 10 s).
     fn terminate(mut self) -> std::process::ExitStatus {
         let mut child = self.child.take().unwrap();
-        let ok = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status().expect("kill");
+        let ok = Command::new("kill")
+            .arg("-TERM")
+            .arg(child.id().to_string())
+            .status()
+            .expect("kill");
         assert!(ok.success());
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
@@ -109,7 +121,9 @@ impl Drop for ServerGuard {
 /// Deterministic 40×30 (W×H) RGB frame: not the model resolution, so resizing is exercised.
 fn frame() -> (usize, usize, Vec<u8>) {
     let (w, h) = (40usize, 30usize);
-    let data = (0..w * h * 3).map(|i| ((i * 37 + (i / 7) * 11) % 256) as u8).collect();
+    let data = (0..w * h * 3)
+        .map(|i| ((i * 37 + (i / 7) * 11) % 256) as u8)
+        .collect();
     (w, h, data)
 }
 
@@ -140,17 +154,36 @@ fn vla_infer(png: &Path, seed: u64, extra: &[&str]) -> (Vec<Vec<f64>>, u64) {
         .arg(tokenizer())
         .arg("--image")
         .arg(png)
-        .args(["--prompt", PROMPT, "--state", &state.join(","), "--seed", &seed.to_string(), "--json"])
+        .args([
+            "--prompt",
+            PROMPT,
+            "--state",
+            &state.join(","),
+            "--seed",
+            &seed.to_string(),
+            "--json",
+        ])
         .args(extra)
         .output()
         .expect("run vla infer");
-    assert!(out.status.success(), "vla infer failed: {}", String::from_utf8_lossy(&out.stderr));
-    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("vla infer --json output");
+    assert!(
+        out.status.success(),
+        "vla infer failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("vla infer --json output");
     let actions = json["actions"]
         .as_array()
         .unwrap()
         .iter()
-        .map(|row| row.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect())
+        .map(|row| {
+            row.as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect()
+        })
         .collect();
     (actions, json["horizon"].as_u64().unwrap())
 }
@@ -184,14 +217,21 @@ fn int(v: Option<&Value>) -> i64 {
 fn assert_same_actions(got: &[f32], want: &[Vec<f64>], what: &str) {
     let want: Vec<f64> = want.iter().flatten().copied().collect();
     assert_eq!(got.len(), want.len(), "{what}: action count");
-    let max = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+    let max = got
+        .iter()
+        .zip(&want)
+        .map(|(a, b)| (*a as f64 - b).abs())
+        .fold(0.0, f64::max);
     assert!(max <= 1e-6, "{what}: max |server - vla infer| = {max}");
 }
 
 fn base_obs(image: NdArray) -> Observation {
     Observation::new()
         .with(CAMERA, image)
-        .with("observation.state", NdArray::from_f32(vec![8], &STATE).unwrap())
+        .with(
+            "observation.state",
+            NdArray::from_f32(vec![8], &STATE).unwrap(),
+        )
         .with("prompt", PROMPT)
 }
 
@@ -200,57 +240,105 @@ fn replies_match_vla_infer_seed_by_seed_and_sigterm_exits_cleanly() {
     let dir = temp_dir("parity");
     let (w, h, hwc) = frame();
     let png = dir.join("frame.png");
-    image::RgbImage::from_raw(w as u32, h as u32, hwc.clone()).unwrap().save(&png).unwrap();
+    image::RgbImage::from_raw(w as u32, h as u32, hwc.clone())
+        .unwrap()
+        .save(&png)
+        .unwrap();
 
     let server = ServerGuard::start(&["--seed", "7"]);
     let (mut ws, meta) = server.connect();
     assert_eq!(int(meta.get("chunk_size")), 10);
     assert_eq!(int(meta.get("action_dim")), 7);
     assert_eq!(int(meta.get("execution_horizon")), 10);
-    assert_eq!(meta.get("model_name"), Some(&Value::Str("tiny_f32_1cam".into())));
-    assert_eq!(meta.get("strategy"), Some(&Value::Str("autohorizon".into())));
-    assert_eq!(meta.get("camera_features"), Some(&Value::Array(vec![Value::Str(CAMERA.into())])));
+    assert_eq!(
+        meta.get("model_name"),
+        Some(&Value::Str("tiny_f32_1cam".into()))
+    );
+    assert_eq!(
+        meta.get("strategy"),
+        Some(&Value::Str("autohorizon".into()))
+    );
+    assert_eq!(
+        meta.get("camera_features"),
+        Some(&Value::Array(vec![Value::Str(CAMERA.into())]))
+    );
     assert_eq!(int(meta.get("seed")), 7);
     let features = meta.get("input_features").expect("input_features");
     let shape = |name: &str| features.get(name).and_then(|f| f.get("shape")).cloned();
     let ints = |v: &[i64]| Some(Value::Array(v.iter().map(|&i| Value::Int(i)).collect()));
     assert_eq!(shape(CAMERA), ints(&[28, 28, 3]));
     assert_eq!(shape("observation.state"), ints(&[8]));
-    assert_eq!(features.get("prompt").and_then(|f| f.get("dtype")), Some(&Value::Str("str".into())));
+    assert_eq!(
+        features.get("prompt").and_then(|f| f.get("dtype")),
+        Some(&Value::Str("str".into()))
+    );
 
     // 1st reply (seed 7): uint8 HWC, lerobot names.
-    let reply = request(&mut ws, &base_obs(NdArray::from_u8(vec![h, w, 3], hwc.clone()).unwrap()));
+    let reply = request(
+        &mut ws,
+        &base_obs(NdArray::from_u8(vec![h, w, 3], hwc.clone()).unwrap()),
+    );
     let keys: Vec<&str> = match &reply {
         Value::Map(m) => m.iter().map(|(k, _)| k.as_str()).collect(),
         _ => unreachable!(),
     };
-    assert_eq!(keys, ["actions", "execution_horizon", "policy_timing", "server_timing", "noise_seed"]);
+    assert_eq!(
+        keys,
+        [
+            "actions",
+            "execution_horizon",
+            "policy_timing",
+            "server_timing",
+            "noise_seed"
+        ]
+    );
     assert_eq!(int(reply.get("noise_seed")), 7);
     let (shape, acts) = actions_of(&reply);
     assert_eq!(shape, [10, 7]);
     let (want, horizon) = vla_infer(&png, 7, &[]);
     assert_same_actions(&acts, &want, "seed 7, uint8 HWC");
     assert_eq!(int(reply.get("execution_horizon")) as u64, horizon);
-    assert!(matches!(reply.get("policy_timing").and_then(|t| t.get("infer_ms")), Some(Value::Float(x)) if *x > 0.0));
-    assert!(matches!(reply.get("server_timing").and_then(|t| t.get("infer_ms")), Some(Value::Float(_))));
+    assert!(
+        matches!(reply.get("policy_timing").and_then(|t| t.get("infer_ms")), Some(Value::Float(x)) if *x > 0.0)
+    );
+    assert!(matches!(
+        reply.get("server_timing").and_then(|t| t.get("infer_ms")),
+        Some(Value::Float(_))
+    ));
 
     // 2nd reply (seed 8): uint8 CHW with a batch dim, openpi '/' names, from a second client.
     let (mut ws2, _) = server.connect();
     let chw = Observation::new()
-        .with("observation/images/base_0_rgb", NdArray::from_u8(vec![1, 3, h, w], hwc_to_chw(w, h, &hwc)).unwrap())
-        .with("observation/state", NdArray::from_f32(vec![1, 8], &STATE).unwrap())
+        .with(
+            "observation/images/base_0_rgb",
+            NdArray::from_u8(vec![1, 3, h, w], hwc_to_chw(w, h, &hwc)).unwrap(),
+        )
+        .with(
+            "observation/state",
+            NdArray::from_f32(vec![1, 8], &STATE).unwrap(),
+        )
         .with("prompt", PROMPT);
     let (_, acts) = actions_of(&request(&mut ws2, &chw));
-    assert_same_actions(&acts, &vla_infer(&png, 8, &[]).0, "seed 8, uint8 CHW, '/' names");
+    assert_same_actions(
+        &acts,
+        &vla_infer(&png, 8, &[]).0,
+        "seed 8, uint8 CHW, '/' names",
+    );
 
     // 3rd reply (seed 9): float HWC in [0, 1] is the same frame after round(x*255).
     let floats: Vec<f32> = hwc.iter().map(|&b| b as f32 / 255.0).collect();
-    let (_, acts) = actions_of(&request(&mut ws, &base_obs(NdArray::from_f32(vec![h, w, 3], &floats).unwrap())));
+    let (_, acts) = actions_of(&request(
+        &mut ws,
+        &base_obs(NdArray::from_f32(vec![h, w, 3], &floats).unwrap()),
+    ));
     assert_same_actions(&acts, &vla_infer(&png, 9, &[]).0, "seed 9, float HWC");
 
     drop((ws, ws2));
     let status = server.terminate();
-    assert!(status.success(), "vla serve exited with {status} after SIGTERM");
+    assert!(
+        status.success(),
+        "vla serve exited with {status} after SIGTERM"
+    );
     let _ = std::fs::remove_dir_all(dir);
 }
 
@@ -261,7 +349,10 @@ fn static_strategy_sets_the_horizon_and_a_missing_camera_is_masked() {
     assert_eq!(int(meta.get("execution_horizon")), 3);
     assert_eq!(meta.get("strategy"), Some(&Value::Str("static:3".into())));
     let obs = Observation::new()
-        .with("observation.state", NdArray::from_f32(vec![8], &STATE).unwrap())
+        .with(
+            "observation.state",
+            NdArray::from_f32(vec![8], &STATE).unwrap(),
+        )
         .with("prompt", PROMPT);
     let reply = request(&mut ws, &obs);
     assert_eq!(int(reply.get("execution_horizon")), 3);
@@ -294,23 +385,42 @@ fn bad_requests_get_a_reason_and_the_next_client_is_served() {
     nan_state[2] = f32::NAN;
     let bad = |o: Observation| Message::binary(o.encode());
     let cases: Vec<(&str, Message, &str, u16)> = vec![
-        ("malformed msgpack", Message::binary(vec![0xc1, 0x00]), "invalid msgpack at byte 0", close_code::INVALID_PAYLOAD),
-        ("truncated msgpack", Message::binary(whole[..whole.len() / 2].to_vec()), "truncated msgpack", close_code::INVALID_PAYLOAD),
+        (
+            "malformed msgpack",
+            Message::binary(vec![0xc1, 0x00]),
+            "invalid msgpack at byte 0",
+            close_code::INVALID_PAYLOAD,
+        ),
+        (
+            "truncated msgpack",
+            Message::binary(whole[..whole.len() / 2].to_vec()),
+            "truncated msgpack",
+            close_code::INVALID_PAYLOAD,
+        ),
         (
             "wrong-shape image",
-            bad(good.clone().with(CAMERA, NdArray::from_u8(vec![28, 28, 4], vec![0; 28 * 28 * 4]).unwrap())),
+            bad(good.clone().with(
+                CAMERA,
+                NdArray::from_u8(vec![28, 28, 4], vec![0; 28 * 28 * 4]).unwrap(),
+            )),
             "'observation.images.base_0_rgb': expected shape HxWx3 or 3xHxW, got [28, 28, 4]",
             close_code::INVALID_PAYLOAD,
         ),
         (
             "wrong-dtype image",
-            bad(good.clone().with(CAMERA, NdArray::new(DType::I64, vec![1, 1, 3], vec![0; 24]).unwrap())),
+            bad(good.clone().with(
+                CAMERA,
+                NdArray::new(DType::I64, vec![1, 1, 3], vec![0; 24]).unwrap(),
+            )),
             "expected an image array",
             close_code::INVALID_PAYLOAD,
         ),
         (
             "missing prompt",
-            bad(Observation::new().with("observation.state", NdArray::from_f32(vec![8], &STATE).unwrap())),
+            bad(Observation::new().with(
+                "observation.state",
+                NdArray::from_f32(vec![8], &STATE).unwrap(),
+            )),
             "missing observation key 'prompt' (got: observation.state)",
             close_code::INVALID_PAYLOAD,
         ),
@@ -322,19 +432,28 @@ fn bad_requests_get_a_reason_and_the_next_client_is_served() {
         ),
         (
             "wrong state length",
-            bad(good.clone().with("observation.state", NdArray::from_f32(vec![3], &[0.0; 3]).unwrap())),
+            bad(good.clone().with(
+                "observation.state",
+                NdArray::from_f32(vec![3], &[0.0; 3]).unwrap(),
+            )),
             "'observation.state': expected shape [8], got [3]",
             close_code::INVALID_PAYLOAD,
         ),
         (
             "NaN state",
-            bad(good.clone().with("observation.state", NdArray::from_f32(vec![8], &nan_state).unwrap())),
+            bad(good.clone().with(
+                "observation.state",
+                NdArray::from_f32(vec![8], &nan_state).unwrap(),
+            )),
             "'observation.state': non-finite value (NaN) at flat index 2",
             close_code::INVALID_PAYLOAD,
         ),
         (
             "unknown camera",
-            bad(good.clone().with("observation/images/wrist", NdArray::from_u8(vec![2, 2, 3], vec![0; 12]).unwrap())),
+            bad(good.clone().with(
+                "observation/images/wrist",
+                NdArray::from_u8(vec![2, 2, 3], vec![0; 12]).unwrap(),
+            )),
             "'observation/images/wrist': not a camera of this checkpoint",
             close_code::INVALID_PAYLOAD,
         ),
@@ -355,7 +474,10 @@ fn bad_requests_get_a_reason_and_the_next_client_is_served() {
         let (mut ws, _) = server.connect();
         ws.send(message).expect("send");
         let (text, got_code) = expect_refusal(&mut ws);
-        assert!(text.contains(reason), "{what}: reason {text:?} lacks {reason:?}");
+        assert!(
+            text.contains(reason),
+            "{what}: reason {text:?} lacks {reason:?}"
+        );
         assert_eq!(got_code, code, "{what}: close code ({text})");
     }
     // A new client is served normally afterwards.

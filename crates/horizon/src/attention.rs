@@ -116,14 +116,25 @@ pub fn reduce_capture(capture: &[f32], shape: CaptureShape) -> Result<Vec<f64>, 
         for head in 0..shape.heads {
             let block_start = (layer * shape.heads + head) * p * shape.keys;
             let block = &capture[block_start..block_start + p * shape.keys];
-            let action_keys = |query: usize| &block[query * shape.keys + first_action_key..(query + 1) * shape.keys];
+            let action_keys = |query: usize| {
+                &block[query * shape.keys + first_action_key..(query + 1) * shape.keys]
+            };
             // Validate the block with a branch-free scan first, so the accumulation below
             // stays a tight loop; only a bad block pays for locating the bad weight.
-            let all_valid = (0..p).all(|q| action_keys(q).iter().fold(true, |ok, &w| ok & (w.is_finite() & (w >= 0.0))));
+            let all_valid = (0..p).all(|q| {
+                action_keys(q)
+                    .iter()
+                    .fold(true, |ok, &w| ok & (w.is_finite() & (w >= 0.0)))
+            });
             if !all_valid {
                 for query in 0..p {
                     for (j, &w) in action_keys(query).iter().enumerate() {
-                        check_weight(w, || WeightLocation::Capture { layer, head, query, key: first_action_key + j })?;
+                        check_weight(w, || WeightLocation::Capture {
+                            layer,
+                            head,
+                            query,
+                            key: first_action_key + j,
+                        })?;
                     }
                 }
             }

@@ -5,8 +5,8 @@
 
 mod common;
 
-use common::TIED;
 use autohorizon::{autohorizon_from_matrix, AutoHorizonConfig, HorizonEstimate};
+use common::TIED;
 
 fn cfg(quantile: f64, threshold: f64) -> AutoHorizonConfig {
     AutoHorizonConfig {

@@ -15,10 +15,19 @@ use vla_policy::{Device, Observation, Precision, RobotPolicy};
 fn main() -> Result<(), Box<dyn Error>> {
     let mut args = std::env::args().skip(1);
     let checkpoint = PathBuf::from(args.next().unwrap_or_else(|| "weights/demo".into()));
-    let image_path = PathBuf::from(args.next().unwrap_or_else(|| "weights/demo/example.png".into()));
+    let image_path = PathBuf::from(
+        args.next()
+            .unwrap_or_else(|| "weights/demo/example.png".into()),
+    );
 
+    // Large per-layer buffers are reused instead of being zero-filled by the kernel anew.
+    vla_policy::retain_freed_buffers();
     let policy = RobotPolicy::load(&checkpoint, None, Precision::F32, &Device::Cpu)?;
-    let camera = policy.camera_names().first().cloned().ok_or("checkpoint declares no camera")?;
+    let camera = policy
+        .camera_names()
+        .first()
+        .cloned()
+        .ok_or("checkpoint declares no camera")?;
     let strategy: Strategy = "autohorizon".parse()?;
     let mut runner = ChunkRunner::new(policy, strategy);
 
@@ -38,6 +47,9 @@ fn main() -> Result<(), Box<dyn Error>> {
     let record = runner.record();
     println!("chunk horizons: {:?}", record.horizons());
     println!("horizon histogram: {:?}", record.horizon_histogram());
-    println!("mean joint-velocity norm: {:.3}", record.smoothness(0.05)?.mean_velocity_norm);
+    println!(
+        "mean joint-velocity norm: {:.3}",
+        record.smoothness(0.05)?.mean_velocity_norm
+    );
     Ok(())
 }

@@ -59,9 +59,12 @@ impl FromStr for StepSelection {
                 let mut steps = list
                     .split(',')
                     .map(|item| {
-                        item.trim()
-                            .parse::<usize>()
-                            .map_err(|_| format!("capture step `{}` is not a non-negative integer", item.trim()))
+                        item.trim().parse::<usize>().map_err(|_| {
+                            format!(
+                                "capture step `{}` is not a non-negative integer",
+                                item.trim()
+                            )
+                        })
                     })
                     .collect::<std::result::Result<Vec<_>, _>>()?;
                 steps.sort_unstable();
@@ -90,7 +93,13 @@ pub struct AttentionCapture {
 
 impl AttentionCapture {
     pub fn shape(&self) -> [usize; 5] {
-        [self.steps.len(), self.layers, self.heads, self.queries, self.keys]
+        [
+            self.steps.len(),
+            self.layers,
+            self.heads,
+            self.queries,
+            self.keys,
+        ]
     }
 
     /// The (layers, heads, chunk, keys) block of one captured step.
@@ -128,13 +137,17 @@ impl FromStr for Intervention {
             return Ok(Intervention::MaskLanguage);
         }
         if let Some(alpha) = s.strip_prefix("var-l:") {
-            let alpha: f32 = alpha.parse().map_err(|_| format!("VAR-L alpha `{alpha}` is not a number"))?;
+            let alpha: f32 = alpha
+                .parse()
+                .map_err(|_| format!("VAR-L alpha `{alpha}` is not a number"))?;
             if !(0.0..=1.0).contains(&alpha) {
                 return Err(format!("VAR-L alpha {alpha} must lie in [0, 1]"));
             }
             return Ok(Intervention::VarL { alpha });
         }
-        Err(format!("unknown intervention `{s}` (use mask-lang or var-l:ALPHA)"))
+        Err(format!(
+            "unknown intervention `{s}` (use mask-lang or var-l:ALPHA)"
+        ))
     }
 }
 
@@ -148,10 +161,15 @@ impl Intervention {
             return Ok(probs.clone());
         }
         let keys = probs.dims()[3];
-        let is_language: Vec<f32> = (0..keys).map(|k| if language.contains(&k) { 1.0 } else { 0.0 }).collect();
-        let is_language = Tensor::new(is_language.as_slice(), probs.device())?.to_dtype(probs.dtype())?;
+        let is_language: Vec<f32> = (0..keys)
+            .map(|k| if language.contains(&k) { 1.0 } else { 0.0 })
+            .collect();
+        let is_language =
+            Tensor::new(is_language.as_slice(), probs.device())?.to_dtype(probs.dtype())?;
         let is_other = (1.0 - &is_language)?;
-        let language_mass = probs.narrow(3, language.start, language.len())?.sum_keepdim(3)?;
+        let language_mass = probs
+            .narrow(3, language.start, language.len())?
+            .sum_keepdim(3)?;
         Ok(match *self {
             Intervention::MaskLanguage => {
                 let kept = probs.broadcast_mul(&is_other)?;

@@ -50,7 +50,10 @@ impl Checkpoint {
         if !dir.is_dir() {
             return Err(CheckpointError::Io {
                 path: dir.to_path_buf(),
-                source: std::io::Error::new(std::io::ErrorKind::NotFound, "checkpoint directory not found"),
+                source: std::io::Error::new(
+                    std::io::ErrorKind::NotFound,
+                    "checkpoint directory not found",
+                ),
             });
         }
         let config = ModelConfig::from_file(&dir.join("config.json"))?;
@@ -60,9 +63,11 @@ impl Checkpoint {
         for path in shard_paths {
             let index = files.len();
             let file = map_file(&path)?;
-            let st = SafeTensors::deserialize(&file.mmap).map_err(|e| CheckpointError::NotSafetensors {
-                path: path.clone(),
-                reason: e.to_string(),
+            let st = SafeTensors::deserialize(&file.mmap).map_err(|e| {
+                CheckpointError::NotSafetensors {
+                    path: path.clone(),
+                    reason: e.to_string(),
+                }
             })?;
             let base = file.mmap.as_ptr() as usize;
             for (name, view) in st.tensors() {
@@ -79,14 +84,24 @@ impl Checkpoint {
             }
             files.push(file);
         }
-        let name_prefix = if tensors.keys().any(|k| k.starts_with("model.paligemma_with_expert.")) {
+        let name_prefix = if tensors
+            .keys()
+            .any(|k| k.starts_with("model.paligemma_with_expert."))
+        {
             LEROBOT_PREFIX
         } else if tensors.keys().any(|k| k.starts_with(POLICY_ROOT)) {
             ""
         } else {
             return Err(CheckpointError::NotPi05 { path: weights_path });
         };
-        Ok(Self { dir: dir.to_path_buf(), config, files, tensors, name_prefix, weights_path })
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            config,
+            files,
+            tensors,
+            name_prefix,
+            weights_path,
+        })
     }
 
     pub fn dir(&self) -> &Path {
@@ -104,18 +119,37 @@ impl Checkpoint {
 
     /// A `VarBuilder` over the checkpoint that converts tensors to `dtype` on `device`.
     /// Errors raised through it are kept, typed, in the returned [`LoadErrors`].
-    pub fn var_builder(self: &Arc<Self>, dtype: DType, device: &Device) -> (VarBuilder<'static>, LoadErrors) {
+    pub fn var_builder(
+        self: &Arc<Self>,
+        dtype: DType,
+        device: &Device,
+    ) -> (VarBuilder<'static>, LoadErrors) {
         let errors = LoadErrors::default();
-        let backend = Backend { checkpoint: Arc::clone(self), errors: errors.clone() };
-        (VarBuilder::from_backend(Box::new(backend), dtype, device.clone()), errors)
+        let backend = Backend {
+            checkpoint: Arc::clone(self),
+            errors: errors.clone(),
+        };
+        (
+            VarBuilder::from_backend(Box::new(backend), dtype, device.clone()),
+            errors,
+        )
     }
 
-    fn load(&self, name: &str, expected: &Shape, dtype: DType, device: &Device) -> Result<Tensor, CheckpointError> {
+    fn load(
+        &self,
+        name: &str,
+        expected: &Shape,
+        dtype: DType,
+        device: &Device,
+    ) -> Result<Tensor, CheckpointError> {
         let full = format!("{}{}", self.name_prefix, name);
-        let entry = self.tensors.get(&full).ok_or_else(|| CheckpointError::MissingTensor {
-            path: self.weights_path.clone(),
-            tensor: full.clone(),
-        })?;
+        let entry = self
+            .tensors
+            .get(&full)
+            .ok_or_else(|| CheckpointError::MissingTensor {
+                path: self.weights_path.clone(),
+                tensor: full.clone(),
+            })?;
         let file = &self.files[entry.file];
         let source_dtype = match entry.dtype {
             Dtype::F32 => DType::F32,
@@ -140,25 +174,38 @@ impl Checkpoint {
         let bytes = &file.mmap[entry.range.clone()];
         let tensor = Tensor::from_raw_buffer(bytes, source_dtype, &entry.shape, device)
             .and_then(|t| t.to_dtype(dtype))
-            .map_err(|e| CheckpointError::NotSafetensors { path: file.path.clone(), reason: format!("tensor `{full}`: {e}") })?;
+            .map_err(|e| CheckpointError::NotSafetensors {
+                path: file.path.clone(),
+                reason: format!("tensor `{full}`: {e}"),
+            })?;
         // The tensor owns a copy now: drop the range's pages from this mapping so the copy and
         // the mapped file are not both resident (a later read of the range refaults them).
         // SAFETY: the map is a shared, read-only file mapping: MADV_DONTNEED discards no data.
         #[cfg(unix)]
         let _ = unsafe {
-            file.mmap.unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, entry.range.start, entry.range.len())
+            file.mmap.unchecked_advise_range(
+                memmap2::UncheckedAdvice::DontNeed,
+                entry.range.start,
+                entry.range.len(),
+            )
         };
         Ok(tensor)
     }
 }
 
 fn map_file(path: &Path) -> Result<MappedFile, CheckpointError> {
-    let io = |source| CheckpointError::Io { path: path.to_path_buf(), source };
+    let io = |source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let file = std::fs::File::open(path).map_err(io)?;
     // SAFETY: the map is read-only and the engine never writes checkpoint files; a file
     // truncated underneath a running process is the same hazard every mmap-based loader has.
     let mmap = unsafe { Mmap::map(&file) }.map_err(io)?;
-    Ok(MappedFile { path: path.to_path_buf(), mmap })
+    Ok(MappedFile {
+        path: path.to_path_buf(),
+        mmap,
+    })
 }
 
 /// The file that names the weights (for errors) and the files that hold them.
@@ -169,10 +216,18 @@ fn weight_files(dir: &Path) -> Result<(PathBuf, Vec<PathBuf>), CheckpointError> 
     }
     let index = dir.join("model.safetensors.index.json");
     if !index.is_file() {
-        return Err(CheckpointError::NoWeights { dir: dir.to_path_buf() });
+        return Err(CheckpointError::NoWeights {
+            dir: dir.to_path_buf(),
+        });
     }
-    let bad = |reason: String| CheckpointError::BadConfig { path: index.clone(), reason };
-    let text = std::fs::read_to_string(&index).map_err(|source| CheckpointError::Io { path: index.clone(), source })?;
+    let bad = |reason: String| CheckpointError::BadConfig {
+        path: index.clone(),
+        reason,
+    };
+    let text = std::fs::read_to_string(&index).map_err(|source| CheckpointError::Io {
+        path: index.clone(),
+        source,
+    })?;
     let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
     let map = json
         .get("weight_map")
@@ -180,9 +235,13 @@ fn weight_files(dir: &Path) -> Result<(PathBuf, Vec<PathBuf>), CheckpointError> 
         .ok_or_else(|| bad("no `weight_map` object".into()))?;
     let mut shards: Vec<PathBuf> = Vec::new();
     for (tensor, file) in map {
-        let file = file.as_str().ok_or_else(|| bad(format!("weight_map entry `{tensor}` is not a file name")))?;
+        let file = file
+            .as_str()
+            .ok_or_else(|| bad(format!("weight_map entry `{tensor}` is not a file name")))?;
         if file.contains('/') || file.contains('\\') || file == ".." {
-            return Err(bad(format!("weight_map entry `{tensor}` points outside the checkpoint: `{file}`")));
+            return Err(bad(format!(
+                "weight_map entry `{tensor}` points outside the checkpoint: `{file}`"
+            )));
         }
         let path = dir.join(file);
         if !shards.contains(&path) {
@@ -218,8 +277,17 @@ struct Backend {
 }
 
 impl SimpleBackend for Backend {
-    fn get(&self, s: Shape, name: &str, _: candle_nn::Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
-        self.checkpoint.load(name, &s, dtype, dev).map_err(|e| self.errors.record(e))
+    fn get(
+        &self,
+        s: Shape,
+        name: &str,
+        _: candle_nn::Init,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
+        self.checkpoint
+            .load(name, &s, dtype, dev)
+            .map_err(|e| self.errors.record(e))
     }
 
     fn get_unchecked(&self, name: &str, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
@@ -237,6 +305,8 @@ impl SimpleBackend for Backend {
     }
 
     fn contains_tensor(&self, name: &str) -> bool {
-        self.checkpoint.tensors.contains_key(&format!("{}{}", self.checkpoint.name_prefix, name))
+        self.checkpoint
+            .tensors
+            .contains_key(&format!("{}{}", self.checkpoint.name_prefix, name))
     }
 }

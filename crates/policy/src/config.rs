@@ -95,7 +95,11 @@ struct VisionSizes {
     image_size: usize,
 }
 
-fn gemma_variant(path: &Path, field: &'static str, name: &str) -> Result<GemmaConfig, CheckpointError> {
+fn gemma_variant(
+    path: &Path,
+    field: &'static str,
+    name: &str,
+) -> Result<GemmaConfig, CheckpointError> {
     match name {
         "gemma_2b" => Ok(GemmaConfig::gemma_2b()),
         "gemma_300m" => Ok(GemmaConfig::gemma_300m()),
@@ -131,21 +135,32 @@ fn feature_shape(value: &Value) -> Option<Vec<usize>> {
 
 impl ModelConfig {
     pub fn from_file(path: &Path) -> Result<Self, CheckpointError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| CheckpointError::Io { path: path.to_path_buf(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         Self::from_json(&text, path)
     }
 
     /// `path` is only used to name the file in errors.
     pub fn from_json(text: &str, path: &Path) -> Result<Self, CheckpointError> {
-        let bad = |reason: String| CheckpointError::BadConfig { path: path.to_path_buf(), reason };
+        let bad = |reason: String| CheckpointError::BadConfig {
+            path: path.to_path_buf(),
+            reason,
+        };
         let raw: RawConfig = serde_json::from_str(text).map_err(|e| bad(e.to_string()))?;
         if let Some(kind) = &raw.kind {
             if kind != "pi05" {
-                return Err(bad(format!("policy type is `{kind}`, this engine runs `pi05`")));
+                return Err(bad(format!(
+                    "policy type is `{kind}`, this engine runs `pi05`"
+                )));
             }
         }
-        let mut vlm = gemma_variant(path, "paligemma_variant", raw.paligemma_variant.as_deref().unwrap_or("gemma_2b"))?;
+        let mut vlm = gemma_variant(
+            path,
+            "paligemma_variant",
+            raw.paligemma_variant.as_deref().unwrap_or("gemma_2b"),
+        )?;
         let mut expert = gemma_variant(
             path,
             "action_expert_variant",
@@ -156,7 +171,11 @@ impl ModelConfig {
         if let Some(resolution) = &raw.image_resolution {
             match resolution.as_slice() {
                 [h, w] if h == w => vision.image_size = *h,
-                _ => return Err(bad(format!("image_resolution {resolution:?} must be square [S, S]"))),
+                _ => {
+                    return Err(bad(format!(
+                        "image_resolution {resolution:?} must be square [S, S]"
+                    )))
+                }
             }
         }
         if let Some(arch) = &raw.architecture {
@@ -184,7 +203,10 @@ impl ModelConfig {
             .iter()
             .flatten()
             .filter(|(_, v)| v.get("type").and_then(Value::as_str) == Some("VISUAL"))
-            .map(|(name, v)| CameraFeature { name: name.clone(), shape: feature_shape(v).unwrap_or_default() })
+            .map(|(name, v)| CameraFeature {
+                name: name.clone(),
+                shape: feature_shape(v).unwrap_or_default(),
+            })
             .collect();
         let state_dim = raw
             .input_features
@@ -224,13 +246,23 @@ impl ModelConfig {
     fn validate(&self) -> Result<(), String> {
         let (v, e) = (&self.vlm, &self.expert);
         let positive = [
-            ("vlm.width", v.width), ("vlm.depth", v.depth), ("vlm.num_heads", v.num_heads),
-            ("vlm.num_kv_heads", v.num_kv_heads), ("vlm.head_dim", v.head_dim),
-            ("expert.width", e.width), ("expert.num_heads", e.num_heads),
-            ("expert.num_kv_heads", e.num_kv_heads), ("vision.patch_size", self.vision.patch_size),
-            ("vision.num_attention_heads", self.vision.num_attention_heads),
-            ("chunk_size", self.chunk_size), ("max_action_dim", self.max_action_dim),
-            ("num_inference_steps", self.num_inference_steps), ("vocab_size", self.vocab_size),
+            ("vlm.width", v.width),
+            ("vlm.depth", v.depth),
+            ("vlm.num_heads", v.num_heads),
+            ("vlm.num_kv_heads", v.num_kv_heads),
+            ("vlm.head_dim", v.head_dim),
+            ("expert.width", e.width),
+            ("expert.num_heads", e.num_heads),
+            ("expert.num_kv_heads", e.num_kv_heads),
+            ("vision.patch_size", self.vision.patch_size),
+            (
+                "vision.num_attention_heads",
+                self.vision.num_attention_heads,
+            ),
+            ("chunk_size", self.chunk_size),
+            ("max_action_dim", self.max_action_dim),
+            ("num_inference_steps", self.num_inference_steps),
+            ("vocab_size", self.vocab_size),
         ];
         if let Some((name, _)) = positive.iter().find(|(_, n)| *n == 0) {
             return Err(format!("{name} must be positive"));

@@ -5,13 +5,21 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
     #[error("{path}: cannot read: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path}: not a valid safetensors file ({reason})")]
     NotSafetensors { path: PathBuf, reason: String },
     #[error("{path}: invalid config: {reason}")]
     BadConfig { path: PathBuf, reason: String },
     #[error("{path}: unknown {field} `{variant}` (known: {known})")]
-    UnknownVariant { path: PathBuf, field: &'static str, variant: String, known: &'static str },
+    UnknownVariant {
+        path: PathBuf,
+        field: &'static str,
+        variant: String,
+        known: &'static str,
+    },
     #[error("{dir}: no model.safetensors or model.safetensors.index.json")]
     NoWeights { dir: PathBuf },
     #[error("{path}: no π0.5 tensors (expected names starting with `model.paligemma_with_expert.` or `paligemma_with_expert.`)")]
@@ -19,9 +27,18 @@ pub enum CheckpointError {
     #[error("{path}: missing tensor `{tensor}`")]
     MissingTensor { path: PathBuf, tensor: String },
     #[error("{path}: tensor `{tensor}` has shape {actual:?}, expected {expected:?}")]
-    WrongShape { path: PathBuf, tensor: String, expected: Vec<usize>, actual: Vec<usize> },
+    WrongShape {
+        path: PathBuf,
+        tensor: String,
+        expected: Vec<usize>,
+        actual: Vec<usize>,
+    },
     #[error("{path}: tensor `{tensor}` has dtype {dtype}, expected F32, BF16 or F16")]
-    WrongDtype { path: PathBuf, tensor: String, dtype: String },
+    WrongDtype {
+        path: PathBuf,
+        tensor: String,
+        dtype: String,
+    },
 }
 
 #[derive(Debug, thiserror::Error)]

@@ -23,17 +23,34 @@ struct File<'a> {
 
 impl File<'_> {
     fn error(&self, reason: String) -> PolicyError {
-        PolicyError::InputFile { path: self.path.to_path_buf(), reason }
+        PolicyError::InputFile {
+            path: self.path.to_path_buf(),
+            reason,
+        }
     }
 
-    fn bytes(&self, key: &str, dtype: Dtype, shape: Option<&[usize]>) -> Result<(Vec<usize>, &[u8])> {
-        let view = self.st.tensor(key).map_err(|_| self.error(format!("missing tensor `{key}`")))?;
+    fn bytes(
+        &self,
+        key: &str,
+        dtype: Dtype,
+        shape: Option<&[usize]>,
+    ) -> Result<(Vec<usize>, &[u8])> {
+        let view = self
+            .st
+            .tensor(key)
+            .map_err(|_| self.error(format!("missing tensor `{key}`")))?;
         if view.dtype() != dtype {
-            return Err(self.error(format!("tensor `{key}` has dtype {:?}, expected {dtype:?}", view.dtype())));
+            return Err(self.error(format!(
+                "tensor `{key}` has dtype {:?}, expected {dtype:?}",
+                view.dtype()
+            )));
         }
         if let Some(shape) = shape {
             if view.shape() != shape {
-                return Err(self.error(format!("tensor `{key}` has shape {:?}, expected {shape:?}", view.shape())));
+                return Err(self.error(format!(
+                    "tensor `{key}` has shape {:?}, expected {shape:?}",
+                    view.shape()
+                )));
             }
         }
         Ok((view.shape().to_vec(), view.data()))
@@ -41,9 +58,14 @@ impl File<'_> {
 
     fn f32s(&self, key: &str, shape: Option<&[usize]>) -> Result<(Vec<usize>, Vec<f32>)> {
         let (shape, bytes) = self.bytes(key, Dtype::F32, shape)?;
-        let values: Vec<f32> = bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        let values: Vec<f32> = bytes
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
         if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-            return Err(self.error(format!("tensor `{key}` holds a non-finite value at flat index {i}")));
+            return Err(self.error(format!(
+                "tensor `{key}` holds a non-finite value at flat index {i}"
+            )));
         }
         Ok((shape, values))
     }
@@ -63,8 +85,10 @@ impl File<'_> {
 
 impl RawInputs {
     pub fn load(path: &Path, device: &Device) -> Result<Self> {
-        let data = std::fs::read(path)
-            .map_err(|e| PolicyError::InputFile { path: path.to_path_buf(), reason: format!("cannot read: {e}") })?;
+        let data = std::fs::read(path).map_err(|e| PolicyError::InputFile {
+            path: path.to_path_buf(),
+            reason: format!("cannot read: {e}"),
+        })?;
         let st = SafeTensors::deserialize(&data).map_err(|e| PolicyError::InputFile {
             path: path.to_path_buf(),
             reason: format!("not a valid safetensors file ({e})"),
@@ -73,12 +97,21 @@ impl RawInputs {
 
         let mut images = Vec::new();
         let mut image_masks = Vec::new();
-        while file.st.names().iter().any(|n| **n == format!("image{}", images.len())) {
+        while file
+            .st
+            .names()
+            .iter()
+            .any(|n| **n == format!("image{}", images.len()))
+        {
             let i = images.len();
             let (shape, values) = file.f32s(&format!("image{i}"), None)?;
             match shape.as_slice() {
                 [1, 3, h, w] => images.push(Tensor::from_vec(values, (3, *h, *w), device)?),
-                _ => return Err(file.error(format!("tensor `image{i}` has shape {shape:?}, expected [1, 3, H, W]"))),
+                _ => {
+                    return Err(file.error(format!(
+                        "tensor `image{i}` has shape {shape:?}, expected [1, 3, H, W]"
+                    )))
+                }
             }
             image_masks.push(file.mask(&format!("image_mask{i}"), Some(&[1]))?[0]);
         }
@@ -87,7 +120,9 @@ impl RawInputs {
         }
         let (token_shape, token_bytes) = file.bytes("tokens", Dtype::I64, None)?;
         if token_shape.len() != 2 || token_shape[0] != 1 {
-            return Err(file.error(format!("tensor `tokens` has shape {token_shape:?}, expected [1, T]")));
+            return Err(file.error(format!(
+                "tensor `tokens` has shape {token_shape:?}, expected [1, T]"
+            )));
         }
         let tokens: Vec<i64> = token_bytes
             .chunks_exact(8)
@@ -100,6 +135,14 @@ impl RawInputs {
         } else {
             None
         };
-        Ok(Self { prefix: PrefixInputs { images, image_masks, tokens, token_mask }, noise })
+        Ok(Self {
+            prefix: PrefixInputs {
+                images,
+                image_masks,
+                tokens,
+                token_mask,
+            },
+            noise,
+        })
     }
 }

@@ -69,24 +69,38 @@ impl Pi05 {
     pub fn load(dir: &Path, precision: Precision, device: &Device) -> Result<Self> {
         let checkpoint = Arc::new(Checkpoint::open(dir)?);
         let (vb, errors) = checkpoint.var_builder(precision.weight_dtype(), device);
-        Self::from_var_builder(checkpoint.config().clone(), vb, precision)
-            .map_err(|e| match errors.take() {
-                Some(checkpoint_error) => PolicyError::Checkpoint(checkpoint_error),
-                None => e,
-            })
+        Self::from_var_builder(checkpoint.config().clone(), vb, precision).map_err(|e| match errors
+            .take()
+        {
+            Some(checkpoint_error) => PolicyError::Checkpoint(checkpoint_error),
+            None => e,
+        })
     }
 
     /// `vb` is at the policy root (`paligemma_with_expert`, `action_in_proj`, … below it).
-    pub fn from_var_builder(cfg: ModelConfig, vb: VarBuilder, precision: Precision) -> Result<Self> {
+    pub fn from_var_builder(
+        cfg: ModelConfig,
+        vb: VarBuilder,
+        precision: Precision,
+    ) -> Result<Self> {
         let paligemma = vb.pp("paligemma_with_expert").pp("paligemma").pp("model");
-        let expert_vb = vb.pp("paligemma_with_expert").pp("gemma_expert").pp("model");
+        let expert_vb = vb
+            .pp("paligemma_with_expert")
+            .pp("gemma_expert")
+            .pp("model");
         let (vlm, expert) = (&cfg.vlm, &cfg.expert);
 
-        let vision_tower = VisionTower::load(&cfg.vision, paligemma.pp("vision_tower").pp("vision_model"))?;
-        let multi_modal_projector =
-            Linear::load(cfg.vision.hidden_size, vlm.width, paligemma.pp("multi_modal_projector").pp("linear"))?;
+        let vision_tower =
+            VisionTower::load(&cfg.vision, paligemma.pp("vision_tower").pp("vision_model"))?;
+        let multi_modal_projector = Linear::load(
+            cfg.vision.hidden_size,
+            vlm.width,
+            paligemma.pp("multi_modal_projector").pp("linear"),
+        )?;
         let lm = paligemma.pp("language_model");
-        let embeddings = lm.pp("embed_tokens").get((cfg.vocab_size, vlm.width), "weight")?;
+        let embeddings = lm
+            .pp("embed_tokens")
+            .get((cfg.vocab_size, vlm.width), "weight")?;
         let embed_tokens = Embedding::new(embeddings, vlm.width);
         let language_model = Decoder::load(vlm, None, lm)?;
         let expert_decoder = Decoder::load(expert, Some(expert.width), expert_vb)?;

@@ -69,24 +69,39 @@ impl Pi05 {
         let bad = |msg: String| Err(PolicyError::Input(msg));
         let s = self.cfg.vision.image_size;
         if inputs.images.len() != inputs.image_masks.len() {
-            return bad(format!("{} images but {} image masks", inputs.images.len(), inputs.image_masks.len()));
+            return bad(format!(
+                "{} images but {} image masks",
+                inputs.images.len(),
+                inputs.image_masks.len()
+            ));
         }
         for (i, image) in inputs.images.iter().enumerate() {
             if image.dims() != [3, s, s] {
-                return bad(format!("image{i} has shape {:?}, expected [3, {s}, {s}]", image.dims()));
+                return bad(format!(
+                    "image{i} has shape {:?}, expected [3, {s}, {s}]",
+                    image.dims()
+                ));
             }
         }
         if inputs.tokens.len() != inputs.token_mask.len() {
-            return bad(format!("{} tokens but {} token-mask entries", inputs.tokens.len(), inputs.token_mask.len()));
+            return bad(format!(
+                "{} tokens but {} token-mask entries",
+                inputs.tokens.len(),
+                inputs.token_mask.len()
+            ));
         }
         let vocab = self.cfg.vocab_size as i64;
         for (i, (&token, &valid)) in inputs.tokens.iter().zip(&inputs.token_mask).enumerate() {
             if valid && !(0..vocab).contains(&token) {
-                return bad(format!("token {i} is id {token}, outside the vocabulary [0, {vocab})"));
+                return bad(format!(
+                    "token {i} is id {token}, outside the vocabulary [0, {vocab})"
+                ));
             }
         }
         if !inputs.image_masks.iter().any(|&m| m) && !inputs.token_mask.iter().any(|&m| m) {
-            return bad("every camera and every token is masked off: nothing to condition on".into());
+            return bad(
+                "every camera and every token is masked off: nothing to condition on".into(),
+            );
         }
         Ok(())
     }
@@ -105,7 +120,12 @@ impl Pi05 {
         let image_len = inputs.image_masks.len() * per_image;
         let first_language = kept.len();
         kept.extend(
-            inputs.token_mask.iter().enumerate().filter(|(_, &valid)| valid).map(|(i, _)| image_len + i),
+            inputs
+                .token_mask
+                .iter()
+                .enumerate()
+                .filter(|(_, &valid)| valid)
+                .map(|(i, _)| image_len + i),
         );
         KeyLayout {
             logical_prefix_len: image_len + inputs.tokens.len(),
@@ -146,7 +166,10 @@ impl Pi05 {
             return Ok(None);
         }
         let ids = Tensor::new(ids.as_slice(), &self.device)?;
-        let embedded = self.embed_tokens.forward(&ids)?.to_dtype(candle_core::DType::F32)?;
+        let embedded = self
+            .embed_tokens
+            .forward(&ids)?
+            .to_dtype(candle_core::DType::F32)?;
         let scale = (self.cfg.vlm.width as f64).sqrt() as f32;
         Ok(Some((embedded * scale as f64)?))
     }

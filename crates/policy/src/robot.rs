@@ -62,9 +62,16 @@ pub struct RobotPolicy {
 impl RobotPolicy {
     /// Loads the model, the tokenizer (`tokenizer.json` in the checkpoint unless given) and
     /// the normalisation stats saved next to the checkpoint.
-    pub fn load(dir: &Path, tokenizer: Option<&Path>, precision: Precision, device: &Device) -> Result<Self> {
+    pub fn load(
+        dir: &Path,
+        tokenizer: Option<&Path>,
+        precision: Precision,
+        device: &Device,
+    ) -> Result<Self> {
         let model = Pi05::load(dir, precision, device)?;
-        let tokenizer_path: PathBuf = tokenizer.map(Path::to_path_buf).unwrap_or_else(|| dir.join("tokenizer.json"));
+        let tokenizer_path: PathBuf = tokenizer
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| dir.join("tokenizer.json"));
         if tokenizer.is_none() && !tokenizer_path.is_file() {
             // Published π0.5 checkpoints do not ship PaliGemma's tokenizer; say where it is.
             return Err(PolicyError::Input(format!(
@@ -73,10 +80,15 @@ impl RobotPolicy {
             )));
         }
         let max_len = model.config().tokenizer_max_length;
-        let tokenizer = PromptTokenizer::from_file(&tokenizer_path, max_len).map_err(preprocess_error)?;
+        let tokenizer =
+            PromptTokenizer::from_file(&tokenizer_path, max_len).map_err(preprocess_error)?;
         let (normalizer, warnings) = Normalizer::load(dir).map_err(preprocess_error)?;
         let cfg = model.config();
-        let action_dim = cfg.action_dim.or(normalizer.action_dim()).unwrap_or(cfg.max_action_dim).min(cfg.max_action_dim);
+        let action_dim = cfg
+            .action_dim
+            .or(normalizer.action_dim())
+            .unwrap_or(cfg.max_action_dim)
+            .min(cfg.max_action_dim);
         Ok(Self {
             images: ImagePreprocessor::new(cfg.vision.image_size),
             tokenizer,
@@ -110,7 +122,12 @@ impl RobotPolicy {
 
     /// The checkpoint's camera names, in slot order.
     pub fn camera_names(&self) -> Vec<String> {
-        self.model.config().cameras.iter().map(|c| c.name.clone()).collect()
+        self.model
+            .config()
+            .cameras
+            .iter()
+            .map(|c| c.name.clone())
+            .collect()
     }
 
     fn camera_slot(&self, name: &str) -> Result<usize> {
@@ -118,10 +135,15 @@ impl RobotPolicy {
         let short = |full: &str| full.rsplit('.').next().unwrap_or(full).to_string();
         cameras
             .iter()
-            .position(|c| c.name == name || short(&c.name) == name || c.name.replace('.', "/") == name)
+            .position(|c| {
+                c.name == name || short(&c.name) == name || c.name.replace('.', "/") == name
+            })
             .ok_or_else(|| {
                 let known: Vec<String> = cameras.iter().map(|c| short(&c.name)).collect();
-                PolicyError::Input(format!("unknown camera `{name}` (this checkpoint has: {})", known.join(", ")))
+                PolicyError::Input(format!(
+                    "unknown camera `{name}` (this checkpoint has: {})",
+                    known.join(", ")
+                ))
             })
     }
 
@@ -131,7 +153,11 @@ impl RobotPolicy {
         let slots = cfg.cameras.len().max(1);
         let mut frames: Vec<Option<&RgbImage>> = vec![None; slots];
         for (name, image) in &observation.images {
-            let slot = if cfg.cameras.is_empty() { 0 } else { self.camera_slot(name)? };
+            let slot = if cfg.cameras.is_empty() {
+                0
+            } else {
+                self.camera_slot(name)?
+            };
             if frames[slot].is_some() {
                 return Err(PolicyError::Input(format!("camera `{name}` given twice")));
             }
@@ -142,7 +168,10 @@ impl RobotPolicy {
         let mut images = Vec::with_capacity(slots);
         let mut image_masks = Vec::with_capacity(slots);
         for frame in frames {
-            let processed = self.images.process_optional(frame).map_err(preprocess_error)?;
+            let processed = self
+                .images
+                .process_optional(frame)
+                .map_err(preprocess_error)?;
             images.push(Tensor::from_vec(processed.pixels, (3, s, s), device)?);
             image_masks.push(processed.mask);
         }
@@ -155,10 +184,28 @@ impl RobotPolicy {
                 )));
             }
         }
-        let normalized = self.normalizer.normalize_state(&state).map_err(preprocess_error)?;
-        let tokenized = self.tokenizer.encode(&observation.prompt, &normalized).map_err(preprocess_error)?;
-        let warnings = tokenized.warning(self.tokenizer.max_len()).into_iter().map(|w| w.0).collect();
-        Ok((PrefixInputs { images, image_masks, tokens: tokenized.tokens, token_mask: tokenized.mask }, warnings))
+        let normalized = self
+            .normalizer
+            .normalize_state(&state)
+            .map_err(preprocess_error)?;
+        let tokenized = self
+            .tokenizer
+            .encode(&observation.prompt, &normalized)
+            .map_err(preprocess_error)?;
+        let warnings = tokenized
+            .warning(self.tokenizer.max_len())
+            .into_iter()
+            .map(|w| w.0)
+            .collect();
+        Ok((
+            PrefixInputs {
+                images,
+                image_masks,
+                tokens: tokenized.tokens,
+                token_mask: tokenized.mask,
+            },
+            warnings,
+        ))
     }
 
     /// Predicts one chunk; `noise` (B, chunk, max_action_dim) overrides the seeded draw.
@@ -176,14 +223,22 @@ impl RobotPolicy {
             None => {
                 let seed = self.next_seed;
                 self.next_seed = self.next_seed.wrapping_add(1);
-                standard_normal(seed, (samples, cfg.chunk_size, cfg.max_action_dim), self.model.device())?
+                standard_normal(
+                    seed,
+                    (samples, cfg.chunk_size, cfg.max_action_dim),
+                    self.model.device(),
+                )?
             }
         };
         let mut capture = self.extra_capture.clone();
         if let Some(step) = request.capture_step {
             capture = capture.with(step);
         }
-        let options = SampleOptions { num_steps: None, capture, intervention: self.intervention };
+        let options = SampleOptions {
+            num_steps: None,
+            capture,
+            intervention: self.intervention,
+        };
         let sample = self.model.sample_actions(&inputs, &noise, &options)?;
 
         let (batch, chunk, model_dim) = sample.actions.dims3()?;
@@ -191,7 +246,9 @@ impl RobotPolicy {
         let mut unnormalized = Vec::with_capacity(batch);
         for row in raw.chunks_exact(chunk * model_dim) {
             unnormalized.push(
-                self.normalizer.unnormalize_actions(row, model_dim, self.action_dim).map_err(preprocess_error)?,
+                self.normalizer
+                    .unnormalize_actions(row, model_dim, self.action_dim)
+                    .map_err(preprocess_error)?,
             );
         }
         let mut mean = vec![0.0f32; chunk * self.action_dim];
@@ -200,7 +257,11 @@ impl RobotPolicy {
                 *m += v / batch as f32;
             }
         }
-        let actions = if batch == 1 { unnormalized[0].clone() } else { mean };
+        let actions = if batch == 1 {
+            unnormalized[0].clone()
+        } else {
+            mean
+        };
         Ok(RobotChunk {
             actions,
             action_dim: self.action_dim,
@@ -215,7 +276,11 @@ impl ChunkPolicy for RobotPolicy {
     type Observation = Observation;
     type Error = PolicyError;
 
-    fn predict(&mut self, observation: &Observation, request: &ChunkRequest) -> Result<PredictedChunk> {
+    fn predict(
+        &mut self,
+        observation: &Observation,
+        request: &ChunkRequest,
+    ) -> Result<PredictedChunk> {
         let chunk = self.predict_chunk(observation, request, None)?;
         let p = chunk.actions.len() / chunk.action_dim.max(1);
         let mut predicted = PredictedChunk::new(chunk.actions, p, chunk.action_dim);

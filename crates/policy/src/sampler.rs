@@ -33,7 +33,13 @@ fn linspace_unit(n: usize) -> Vec<f64> {
     let step = 1.0 / (n - 1) as f64;
     let half = n / 2;
     (0..n)
-        .map(|i| if i < half { step * i as f64 } else { 1.0 - step * (n - 1 - i) as f64 })
+        .map(|i| {
+            if i < half {
+                step * i as f64
+            } else {
+                1.0 - step * (n - 1 - i) as f64
+            }
+        })
         .collect()
 }
 
@@ -74,13 +80,20 @@ impl Pi05 {
         let offset = prefix.len() as i64;
         let positions: Vec<i64> = (0..chunk as i64).map(|i| offset + i).collect();
         let rope = self.expert_rope.table(&positions, &self.device)?;
-        let hidden = self.expert.forward_with_cache(&tokens, Some(&cond), &rope, &prefix.kv, observer)?;
+        let hidden =
+            self.expert
+                .forward_with_cache(&tokens, Some(&cond), &rope, &prefix.kv, observer)?;
         Ok(self.action_out_proj.forward(&hidden)?)
     }
 
     /// Integrates the flow from `noise` (B, chunk, max_action_dim) to actions, reusing the
     /// prefix cache at every step; B > 1 draws several chunks from one prefix pass.
-    pub fn sample(&self, prefix: &PrefixCache, noise: &Tensor, options: &SampleOptions) -> Result<Sample> {
+    pub fn sample(
+        &self,
+        prefix: &PrefixCache,
+        noise: &Tensor,
+        options: &SampleOptions,
+    ) -> Result<Sample> {
         let expected = [self.cfg.chunk_size, self.cfg.max_action_dim];
         if noise.rank() != 3 || noise.dims()[1..] != expected {
             return Err(PolicyError::Input(format!(
@@ -92,7 +105,9 @@ impl Pi05 {
         }
         let steps = options.num_steps.unwrap_or(self.cfg.num_inference_steps);
         if steps == 0 {
-            return Err(PolicyError::Input("the number of denoising steps must be positive".into()));
+            return Err(PolicyError::Input(
+                "the number of denoising steps must be positive".into(),
+            ));
         }
         let dt = -1.0 / steps as f64;
         let mut x_t = noise.to_dtype(DType::F32)?;
@@ -129,11 +144,19 @@ impl Pi05 {
             action_weights,
             layout: prefix.layout.clone(),
         });
-        Ok(Sample { actions: x_t, attention })
+        Ok(Sample {
+            actions: x_t,
+            attention,
+        })
     }
 
     /// `sample_actions` of the reference: prefix pass, then the Euler loop.
-    pub fn sample_actions(&self, inputs: &PrefixInputs, noise: &Tensor, options: &SampleOptions) -> Result<Sample> {
+    pub fn sample_actions(
+        &self,
+        inputs: &PrefixInputs,
+        noise: &Tensor,
+        options: &SampleOptions,
+    ) -> Result<Sample> {
         let prefix = self.encode_prefix(inputs)?;
         self.sample(&prefix, noise, options)
     }

@@ -12,7 +12,8 @@ use safetensors::{Dtype, SafeTensors};
 use vla_policy::{CheckpointError, Pi05, PolicyError, Precision};
 
 const SOURCE: &str = "tiny_f32_1cam";
-const Q_PROJ: &str = "model.paligemma_with_expert.gemma_expert.model.layers.1.self_attn.q_proj.weight";
+const Q_PROJ: &str =
+    "model.paligemma_with_expert.gemma_expert.model.layers.1.self_attn.q_proj.weight";
 
 /// A copy of the tiny checkpoint whose tensors pass through `edit` (name, dtype, shape, bytes).
 fn edited_checkpoint(
@@ -25,13 +26,23 @@ fn edited_checkpoint(
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let mut kept: HashMap<String, (Dtype, Vec<usize>, Vec<u8>)> = HashMap::new();
     for (name, view) in st.tensors() {
-        if let Some(t) = edit(&name, view.dtype(), view.shape().to_vec(), view.data().to_vec()) {
+        if let Some(t) = edit(
+            &name,
+            view.dtype(),
+            view.shape().to_vec(),
+            view.data().to_vec(),
+        ) {
             kept.insert(name, t);
         }
     }
     let views: Vec<(String, TensorView)> = kept
         .iter()
-        .map(|(name, (dtype, shape, data))| (name.clone(), TensorView::new(*dtype, shape.clone(), data).unwrap()))
+        .map(|(name, (dtype, shape, data))| {
+            (
+                name.clone(),
+                TensorView::new(*dtype, shape.clone(), data).unwrap(),
+            )
+        })
         .collect();
     let path = dir.path().join("model.safetensors");
     std::fs::write(&path, safetensors::serialize(views, None).unwrap()).unwrap();
@@ -51,7 +62,10 @@ fn missing_tensor_names_file_and_tensor() {
     let (_tmp, dir) = edited_checkpoint(|name, d, s, b| (name != Q_PROJ).then_some((d, s, b)));
     let message = load_error(&dir);
     assert!(message.contains("model.safetensors"), "{message}");
-    assert!(message.contains(&format!("missing tensor `{Q_PROJ}`")), "{message}");
+    assert!(
+        message.contains(&format!("missing tensor `{Q_PROJ}`")),
+        "{message}"
+    );
 }
 
 #[test]
@@ -65,7 +79,12 @@ fn misshaped_tensor_names_tensor_and_both_shapes() {
         }
     });
     let message = load_error(&dir);
-    assert!(message.contains(&format!("tensor `{Q_PROJ}` has shape [48, 64], expected [64, 48]")), "{message}");
+    assert!(
+        message.contains(&format!(
+            "tensor `{Q_PROJ}` has shape [48, 64], expected [64, 48]"
+        )),
+        "{message}"
+    );
     assert!(message.contains("model.safetensors"), "{message}");
 }
 
@@ -79,7 +98,12 @@ fn wrong_dtype_names_tensor_and_dtype() {
         }
     });
     let message = load_error(&dir);
-    assert!(message.contains(&format!("tensor `{Q_PROJ}` has dtype I32, expected F32, BF16 or F16")), "{message}");
+    assert!(
+        message.contains(&format!(
+            "tensor `{Q_PROJ}` has dtype I32, expected F32, BF16 or F16"
+        )),
+        "{message}"
+    );
 }
 
 #[test]
@@ -90,7 +114,10 @@ fn truncated_weights_file_is_rejected_with_its_path() {
     std::fs::write(&path, &bytes[..bytes.len() - 1000]).unwrap();
     let message = load_error(&dir);
     assert!(message.contains(&path.display().to_string()), "{message}");
-    assert!(message.contains("not a valid safetensors file"), "{message}");
+    assert!(
+        message.contains("not a valid safetensors file"),
+        "{message}"
+    );
 }
 
 #[test]
@@ -99,34 +126,59 @@ fn non_safetensors_file_is_rejected_with_its_path() {
     let path = dir.join("model.safetensors");
     std::fs::write(&path, b"PK\x03\x04 this is a zip archive, not safetensors").unwrap();
     let message = load_error(&dir);
-    assert!(message.starts_with(&path.display().to_string()), "{message}");
-    assert!(message.contains("not a valid safetensors file"), "{message}");
+    assert!(
+        message.starts_with(&path.display().to_string()),
+        "{message}"
+    );
+    assert!(
+        message.contains("not a valid safetensors file"),
+        "{message}"
+    );
 }
 
 #[test]
 fn unknown_variant_names_config_and_variant() {
     let (_tmp, dir) = edited_checkpoint(|_, d, s, b| Some((d, s, b)));
     let config_path = dir.join("config.json");
-    let config = std::fs::read_to_string(&config_path).unwrap().replace("\"gemma_300m\"", "\"gemma_7b\"");
+    let config = std::fs::read_to_string(&config_path)
+        .unwrap()
+        .replace("\"gemma_300m\"", "\"gemma_7b\"");
     std::fs::write(&config_path, config).unwrap();
-    let error = Pi05::load(&dir, Precision::F32, &Device::Cpu).err().expect("unknown variant must fail");
-    assert!(matches!(error, PolicyError::Checkpoint(CheckpointError::UnknownVariant { .. })));
+    let error = Pi05::load(&dir, Precision::F32, &Device::Cpu)
+        .err()
+        .expect("unknown variant must fail");
+    assert!(matches!(
+        error,
+        PolicyError::Checkpoint(CheckpointError::UnknownVariant { .. })
+    ));
     let message = error.to_string();
     assert!(message.contains("config.json"), "{message}");
-    assert!(message.contains("unknown action_expert_variant `gemma_7b`"), "{message}");
+    assert!(
+        message.contains("unknown action_expert_variant `gemma_7b`"),
+        "{message}"
+    );
 }
 
 #[test]
 fn directory_without_weights_is_an_error() {
     let dir = tempfile::tempdir().unwrap();
-    std::fs::copy(fixture(SOURCE).join("checkpoint/config.json"), dir.path().join("config.json")).unwrap();
+    std::fs::copy(
+        fixture(SOURCE).join("checkpoint/config.json"),
+        dir.path().join("config.json"),
+    )
+    .unwrap();
     let message = load_error(dir.path());
-    assert!(message.contains("no model.safetensors or model.safetensors.index.json"), "{message}");
+    assert!(
+        message.contains("no model.safetensors or model.safetensors.index.json"),
+        "{message}"
+    );
 }
 
 #[test]
 fn foreign_safetensors_is_not_mistaken_for_pi05() {
-    let (_tmp, dir) = edited_checkpoint(|name, d, s, b| Some((d, s, b)).filter(|_| name.contains("action_in_proj")));
+    let (_tmp, dir) = edited_checkpoint(|name, d, s, b| {
+        Some((d, s, b)).filter(|_| name.contains("action_in_proj"))
+    });
     let message = load_error(&dir);
     assert!(message.contains("no π0.5 tensors"), "{message}");
 }
@@ -142,16 +194,33 @@ fn sharded_checkpoint_loads_and_reports_missing_shard_tensors_against_the_index(
     let (mut first, mut second) = (Vec::new(), Vec::new());
     let mut weight_map = serde_json::Map::new();
     for (name, view) in st.tensors() {
-        let (shard, file) = if name.contains("vision_tower") { (&mut first, "a.safetensors") } else { (&mut second, "b.safetensors") };
+        let (shard, file) = if name.contains("vision_tower") {
+            (&mut first, "a.safetensors")
+        } else {
+            (&mut second, "b.safetensors")
+        };
         weight_map.insert(name.clone(), file.into());
         shard.push((name, view));
     }
-    std::fs::write(dir.path().join("a.safetensors"), safetensors::serialize(first, None).unwrap()).unwrap();
-    std::fs::write(dir.path().join("b.safetensors"), safetensors::serialize(second, None).unwrap()).unwrap();
+    std::fs::write(
+        dir.path().join("a.safetensors"),
+        safetensors::serialize(first, None).unwrap(),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.path().join("b.safetensors"),
+        safetensors::serialize(second, None).unwrap(),
+    )
+    .unwrap();
     let index = serde_json::json!({"metadata": {}, "weight_map": weight_map});
-    std::fs::write(dir.path().join("model.safetensors.index.json"), index.to_string()).unwrap();
+    std::fs::write(
+        dir.path().join("model.safetensors.index.json"),
+        index.to_string(),
+    )
+    .unwrap();
 
-    let sharded = Pi05::load(dir.path(), Precision::F32, &Device::Cpu).expect("sharded checkpoint loads");
+    let sharded =
+        Pi05::load(dir.path(), Precision::F32, &Device::Cpu).expect("sharded checkpoint loads");
     assert_eq!(sharded.config().expert.depth, 2);
 
     std::fs::remove_file(dir.path().join("a.safetensors")).unwrap();

@@ -12,26 +12,42 @@ const ATTENTION_TOLERANCE: f32 = 1e-5;
 
 fn check_fixture(name: &str) {
     let device = Device::Cpu;
-    let model = Pi05::load(&fixture(name).join("checkpoint"), Precision::F32, &device).expect("checkpoint loads");
-    let inputs = RawInputs::load(&fixture(name).join("reference.safetensors"), &device).expect("inputs load");
+    let model = Pi05::load(&fixture(name).join("checkpoint"), Precision::F32, &device)
+        .expect("checkpoint loads");
+    let inputs = RawInputs::load(&fixture(name).join("reference.safetensors"), &device)
+        .expect("inputs load");
     let noise = inputs.noise.expect("fixture carries noise");
-    let options = SampleOptions { capture: StepSelection::All, ..Default::default() };
+    let options = SampleOptions {
+        capture: StepSelection::All,
+        ..Default::default()
+    };
     let sample = model.sample_actions(&inputs.prefix, &noise, &options);
     let sample = sample.expect("sampling succeeds");
 
     let (action_shape, expected_actions) = reference_f32(name, "actions");
     assert_eq!(sample.actions.dims(), action_shape.as_slice());
-    let actions = sample.actions.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let actions = sample
+        .actions
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
     let action_diff = max_abs_diff(&actions, &expected_actions);
     println!("{name}: actions max |Δ| = {action_diff:e}");
-    assert!(action_diff <= ACTION_TOLERANCE, "{name}: actions differ by {action_diff:e}");
+    assert!(
+        action_diff <= ACTION_TOLERANCE,
+        "{name}: actions differ by {action_diff:e}"
+    );
 
     let (attention_shape, expected_attention) = reference_f32(name, "attention");
     let capture = sample.attention.expect("capture requested");
     assert_eq!(capture.shape().as_slice(), attention_shape.as_slice());
     let attention_diff = max_abs_diff(&capture.weights, &expected_attention);
     println!("{name}: attention max |Δ| = {attention_diff:e}");
-    assert!(attention_diff <= ATTENTION_TOLERANCE, "{name}: attention differs by {attention_diff:e}");
+    assert!(
+        attention_diff <= ATTENTION_TOLERANCE,
+        "{name}: attention differs by {attention_diff:e}"
+    );
 }
 
 #[test]

@@ -26,12 +26,21 @@ fn uncertainty_samples_share_one_prefix_pass_and_the_mean_chunk_is_executed() {
     let strategy: Strategy = "uncertainty:0.5:4".parse().unwrap();
     let mut runner = ChunkRunner::new(policy, strategy);
     let first = runner.step(&observation()).unwrap();
-    assert_eq!(runner.policy().model().prefix_passes(), 1, "4 samples must cost one prefix pass");
+    assert_eq!(
+        runner.policy().model().prefix_passes(),
+        1,
+        "4 samples must cost one prefix pass"
+    );
 
     // The same request through the policy directly: 4 different samples, actions = their mean.
     let mut policy = RobotPolicy::load(&demo(), None, Precision::F32, &Device::Cpu).unwrap();
-    let request = ChunkRequest { capture_step: None, samples: 4 };
-    let chunk = policy.predict_chunk(&observation(), &request, None).unwrap();
+    let request = ChunkRequest {
+        capture_step: None,
+        samples: 4,
+    };
+    let chunk = policy
+        .predict_chunk(&observation(), &request, None)
+        .unwrap();
     assert_eq!(policy.model().prefix_passes(), 1);
     assert_eq!(chunk.samples.len(), 4);
     assert_ne!(chunk.samples[0], chunk.samples[1]);
@@ -42,7 +51,11 @@ fn uncertainty_samples_share_one_prefix_pass_and_the_mean_chunk_is_executed() {
     // The runner executed the mean chunk's first action.
     assert_eq!(first.len(), chunk.action_dim);
     for (a, b) in first.iter().zip(&chunk.actions[..chunk.action_dim]) {
-        assert!((a - b).abs() < 1e-5, "runner executed {first:?}, mean chunk starts {:?}", &chunk.actions[..7]);
+        assert!(
+            (a - b).abs() < 1e-5,
+            "runner executed {first:?}, mean chunk starts {:?}",
+            &chunk.actions[..7]
+        );
     }
 }
 
@@ -69,12 +82,24 @@ fn unknown_camera_and_wrong_state_are_errors() {
     let mut policy = RobotPolicy::load(&demo(), None, Precision::F32, &Device::Cpu).unwrap();
     let mut obs = observation();
     obs.images[0].0 = "top_cam".into();
-    let error = policy.predict_chunk(&obs, &ChunkRequest::PLAIN, None).unwrap_err().to_string();
-    assert!(error.contains("unknown camera `top_cam`") && error.contains("base_0_rgb"), "{error}");
+    let error = policy
+        .predict_chunk(&obs, &ChunkRequest::PLAIN, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("unknown camera `top_cam`") && error.contains("base_0_rgb"),
+        "{error}"
+    );
     let mut obs = observation();
     obs.state = Some(vec![0.0; 3]);
-    let error = policy.predict_chunk(&obs, &ChunkRequest::PLAIN, None).unwrap_err().to_string();
-    assert!(error.contains("state has 3 values, this checkpoint expects 8"), "{error}");
+    let error = policy
+        .predict_chunk(&obs, &ChunkRequest::PLAIN, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("state has 3 values, this checkpoint expects 8"),
+        "{error}"
+    );
 }
 
 #[test]
@@ -86,8 +111,14 @@ fn checkpoint_without_tokenizer_says_where_to_get_one() {
             std::fs::copy(&path, tmp.path().join(path.file_name().unwrap())).unwrap();
         }
     }
-    let error = RobotPolicy::load(tmp.path(), None, Precision::F32, &Device::Cpu).err().unwrap().to_string();
-    assert!(error.contains("has no tokenizer.json: pass --tokenizer PATH"), "{error}");
+    let error = RobotPolicy::load(tmp.path(), None, Precision::F32, &Device::Cpu)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        error.contains("has no tokenizer.json: pass --tokenizer PATH"),
+        "{error}"
+    );
     // Pointing at a tokenizer elsewhere works.
     let tokenizer = demo().join("tokenizer.json");
     assert!(RobotPolicy::load(tmp.path(), Some(&tokenizer), Precision::F32, &Device::Cpu).is_ok());

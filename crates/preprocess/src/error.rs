@@ -13,13 +13,27 @@ pub enum PreprocessError {
     UndecodableImage(String),
 
     #[error("image buffer has {got} bytes but {width}x{height}x3 uint8 needs {expected}")]
-    ImageBufferSize { width: usize, height: usize, expected: usize, got: usize },
+    ImageBufferSize {
+        width: usize,
+        height: usize,
+        expected: usize,
+        got: usize,
+    },
 
     #[error("image {width}x{height} cannot be resized with padding to {target_width}x{target_height}: one side would shrink to 0 pixels")]
-    DegenerateResize { width: usize, height: usize, target_width: usize, target_height: usize },
+    DegenerateResize {
+        width: usize,
+        height: usize,
+        target_width: usize,
+        target_height: usize,
+    },
 
     #[error("state has {got} values, expected {expected} ({origin})")]
-    StateLength { expected: usize, got: usize, origin: String },
+    StateLength {
+        expected: usize,
+        got: usize,
+        origin: String,
+    },
 
     #[error("state[{index}] is {value}; every state value must be a finite number")]
     NonFiniteState { index: usize, value: f32 },
@@ -34,13 +48,25 @@ pub enum PreprocessError {
     Encode(String),
 
     #[error("bad stats file {file}: key `{key}`: {reason}")]
-    BadStats { file: PathBuf, key: String, reason: String },
+    BadStats {
+        file: PathBuf,
+        key: String,
+        reason: String,
+    },
 
     #[error("action chunk has {got} values, not a whole number of rows of {model_dim}; action_dim {action_dim} must also be <= {model_dim}")]
-    ActionChunkShape { got: usize, model_dim: usize, action_dim: usize },
+    ActionChunkShape {
+        got: usize,
+        model_dim: usize,
+        action_dim: usize,
+    },
 
     #[error("action_dim {action_dim} does not match the {stats_dim} action stats in {origin}")]
-    ActionDim { action_dim: usize, stats_dim: usize, origin: String },
+    ActionDim {
+        action_dim: usize,
+        stats_dim: usize,
+        origin: String,
+    },
 }
 
 pub type Result<T> = std::result::Result<T, PreprocessError>;

@@ -26,7 +26,11 @@ impl RgbImage {
     /// Wrap an already-decoded H×W×3 uint8 buffer (e.g. from the websocket server).
     pub fn from_hwc(width: usize, height: usize, data: Vec<u8>) -> Result<Self> {
         check_len(width, height, data.len())?;
-        Ok(Self { width, height, data })
+        Ok(Self {
+            width,
+            height,
+            data,
+        })
     }
 
     /// Accept a planar 3×H×W uint8 buffer (torch/lerobot layout) and repack to HWC.
@@ -39,14 +43,26 @@ impl RgbImage {
                 out[i * 3 + c] = data[c * plane + i];
             }
         }
-        Ok(Self { width, height, data: out })
+        Ok(Self {
+            width,
+            height,
+            data: out,
+        })
     }
 }
 
 fn check_len(width: usize, height: usize, got: usize) -> Result<()> {
-    let expected = width.checked_mul(height).and_then(|n| n.checked_mul(3)).unwrap_or(usize::MAX);
+    let expected = width
+        .checked_mul(height)
+        .and_then(|n| n.checked_mul(3))
+        .unwrap_or(usize::MAX);
     if got != expected {
-        return Err(PreprocessError::ImageBufferSize { width, height, expected, got });
+        return Err(PreprocessError::ImageBufferSize {
+            width,
+            height,
+            expected,
+            got,
+        });
     }
     Ok(())
 }
@@ -54,21 +70,33 @@ fn check_len(width: usize, height: usize, got: usize) -> Result<()> {
 fn from_dynamic(img: ::image::DynamicImage) -> RgbImage {
     // Same as PIL `.convert("RGB")` for 8-bit L/LA/RGB/RGBA: alpha dropped, gray replicated.
     let rgb = img.to_rgb8();
-    RgbImage { width: rgb.width() as usize, height: rgb.height() as usize, data: rgb.into_raw() }
+    RgbImage {
+        width: rgb.width() as usize,
+        height: rgb.height() as usize,
+        data: rgb.into_raw(),
+    }
 }
 
 /// Decode an image file (PNG, JPEG, BMP; format sniffed from content) to RGB.
 pub fn load_image(path: impl AsRef<Path>) -> Result<RgbImage> {
     let path = path.as_ref();
-    let err = |reason: String| PreprocessError::UnreadableImage { path: path.to_path_buf(), reason };
+    let err = |reason: String| PreprocessError::UnreadableImage {
+        path: path.to_path_buf(),
+        reason,
+    };
     let reader = ::image::ImageReader::open(path).map_err(|e| err(e.to_string()))?;
-    let reader = reader.with_guessed_format().map_err(|e| err(e.to_string()))?;
-    Ok(from_dynamic(reader.decode().map_err(|e| err(e.to_string()))?))
+    let reader = reader
+        .with_guessed_format()
+        .map_err(|e| err(e.to_string()))?;
+    Ok(from_dynamic(
+        reader.decode().map_err(|e| err(e.to_string()))?,
+    ))
 }
 
 /// Decode encoded image bytes (PNG, JPEG, BMP) to RGB.
 pub fn decode_image(bytes: &[u8]) -> Result<RgbImage> {
-    let img = ::image::load_from_memory(bytes).map_err(|e| PreprocessError::UndecodableImage(e.to_string()))?;
+    let img = ::image::load_from_memory(bytes)
+        .map_err(|e| PreprocessError::UndecodableImage(e.to_string()))?;
     Ok(from_dynamic(img))
 }
 
@@ -120,7 +148,11 @@ fn precompute_coeffs(in_size: usize, out_size: usize) -> Coeffs {
         for x in 0..n {
             let v = if ww != 0.0 { k[x] / ww } else { k[x] };
             let f = v * (1u32 << PRECISION_BITS) as f64;
-            kk[xx * ksize + x] = if v < 0.0 { (-0.5 + f) as i32 } else { (0.5 + f) as i32 };
+            kk[xx * ksize + x] = if v < 0.0 {
+                (-0.5 + f) as i32
+            } else {
+                (0.5 + f) as i32
+            };
         }
         bounds.push((xmin, n));
     }
@@ -152,7 +184,11 @@ fn resample_horizontal(src: &RgbImage, out_w: usize) -> RgbImage {
             }
         }
     }
-    RgbImage { width: out_w, height: src.height, data: out }
+    RgbImage {
+        width: out_w,
+        height: src.height,
+        data: out,
+    }
 }
 
 fn resample_vertical(src: &RgbImage, out_h: usize) -> RgbImage {
@@ -175,7 +211,11 @@ fn resample_vertical(src: &RgbImage, out_h: usize) -> RgbImage {
             }
         }
     }
-    RgbImage { width: w, height: out_h, data: out }
+    RgbImage {
+        width: w,
+        height: out_h,
+        data: out,
+    }
 }
 
 /// Which Pillow to be bit-exact with. The only difference is the order of
@@ -197,11 +237,21 @@ pub fn pil_resize_bilinear(src: &RgbImage, out_w: usize, out_h: usize) -> RgbIma
 }
 
 /// [`pil_resize_bilinear`] matching a chosen Pillow version.
-pub fn pil_resize_bilinear_with(src: &RgbImage, out_w: usize, out_h: usize, pil: PilVersion) -> RgbImage {
+pub fn pil_resize_bilinear_with(
+    src: &RgbImage,
+    out_w: usize,
+    out_h: usize,
+    pil: PilVersion,
+) -> RgbImage {
     // ImagingResampleInner: a pass only runs when that axis changes size, and
     // the intermediate image is u8. (Pillow's horizontal pass skips rows the
     // vertical pass never reads; that saves time but changes no value.)
-    let (iw, ih, ow, oh) = (src.width as i64, src.height as i64, out_w as i64, out_h as i64);
+    let (iw, ih, ow, oh) = (
+        src.width as i64,
+        src.height as i64,
+        out_w as i64,
+        out_h as i64,
+    );
     let horizontal_first = match pil {
         PilVersion::Pillow12 => true,
         PilVersion::Pillow13 => !((ih - oh) > 0 && (ih - oh) > (iw - ow) * 2),
@@ -232,12 +282,20 @@ pub fn resize_with_pad(src: &RgbImage, target_w: usize, target_h: usize) -> Resu
 }
 
 /// [`resize_with_pad`] matching a chosen Pillow version.
-pub fn resize_with_pad_with(src: &RgbImage, target_w: usize, target_h: usize, pil: PilVersion) -> Result<RgbImage> {
+pub fn resize_with_pad_with(
+    src: &RgbImage,
+    target_w: usize,
+    target_h: usize,
+    pil: PilVersion,
+) -> Result<RgbImage> {
     if src.width == target_w && src.height == target_h {
         return Ok(src.clone()); // reference returns the input untouched
     }
     // Same float64 expressions as the Python, including int() truncation.
-    let ratio = f64::max(src.width as f64 / target_w as f64, src.height as f64 / target_h as f64);
+    let ratio = f64::max(
+        src.width as f64 / target_w as f64,
+        src.height as f64 / target_h as f64,
+    );
     let rh = (src.height as f64 / ratio) as usize;
     let rw = (src.width as f64 / ratio) as usize;
     if rh == 0 || rw == 0 || src.width == 0 || src.height == 0 {
@@ -257,7 +315,11 @@ pub fn resize_with_pad_with(src: &RgbImage, target_w: usize, target_h: usize, pi
         let dst = ((y + pad_h) * target_w + pad_w) * 3;
         out[dst..dst + n].copy_from_slice(&resized.data[y * rw * 3..y * rw * 3 + n]);
     }
-    Ok(RgbImage { width: target_w, height: target_h, data: out })
+    Ok(RgbImage {
+        width: target_w,
+        height: target_h,
+        data: out,
+    })
 }
 
 /// uint8 HWC -> f32 C×H×W in [-1, 1] as `x / 255 * 2 - 1` (openpi and lerobot agree).
@@ -295,13 +357,19 @@ impl ImagePreprocessor {
     /// resize_with_pad + scale to [-1, 1], C×H×W.
     pub fn process(&self, img: &RgbImage) -> Result<ModelImage> {
         let r = resize_with_pad(img, self.resolution, self.resolution)?;
-        Ok(ModelImage { pixels: to_model_image(&r), mask: true })
+        Ok(ModelImage {
+            pixels: to_model_image(&r),
+            mask: true,
+        })
     }
 
     /// A camera the robot doesn't have: all -1 (black after scaling) and masked
     /// off, as lerobot's pi0.5 does for absent/empty cameras.
     pub fn missing(&self) -> ModelImage {
-        ModelImage { pixels: vec![-1.0; 3 * self.resolution * self.resolution], mask: false }
+        ModelImage {
+            pixels: vec![-1.0; 3 * self.resolution * self.resolution],
+            mask: false,
+        }
     }
 
     pub fn process_optional(&self, img: Option<&RgbImage>) -> Result<ModelImage> {

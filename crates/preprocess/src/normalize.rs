@@ -123,13 +123,15 @@ impl FeatureStats {
                     }
                 }
             }
-            Flavor::Openpi => (match self.mode {
-                NormMode::Identity => x as f64,
-                NormMode::MeanStd => x as f64 * (b + 1e-6) + a,
-                // numpy: float32 actions + 1.0 stays float32; only the multiply
-                // with the float64 stats promotes.
-                _ => ((x + 1.0) / 2.0) as f64 * (b - a + 1e-6) + a,
-            }) as f32,
+            Flavor::Openpi => {
+                (match self.mode {
+                    NormMode::Identity => x as f64,
+                    NormMode::MeanStd => x as f64 * (b + 1e-6) + a,
+                    // numpy: float32 actions + 1.0 stays float32; only the multiply
+                    // with the float64 stats promotes.
+                    _ => ((x + 1.0) / 2.0) as f64 * (b - a + 1e-6) + a,
+                }) as f32
+            }
         }
     }
 }
@@ -142,7 +144,11 @@ pub struct Normalizer {
 }
 
 fn bad(file: &Path, key: &str, reason: impl Into<String>) -> PreprocessError {
-    PreprocessError::BadStats { file: file.to_path_buf(), key: key.to_string(), reason: reason.into() }
+    PreprocessError::BadStats {
+        file: file.to_path_buf(),
+        key: key.to_string(),
+        reason: reason.into(),
+    }
 }
 
 fn read_json(path: &Path) -> Result<Value> {
@@ -153,7 +159,10 @@ fn read_json(path: &Path) -> Result<Value> {
 impl Normalizer {
     /// No-op normaliser (no stats).
     pub fn identity() -> Self {
-        Self { state: None, action: None }
+        Self {
+            state: None,
+            action: None,
+        }
     }
 
     /// Find and load stats in `checkpoint_dir` (lerobot processors first, then openpi).
@@ -180,41 +189,84 @@ impl Normalizer {
     pub fn load_openpi(path: impl AsRef<Path>, mode: NormMode) -> Result<Self> {
         let path = path.as_ref();
         let root = read_json(path)?;
-        let ns = root.get("norm_stats").ok_or_else(|| bad(path, "norm_stats", "missing"))?;
+        let ns = root
+            .get("norm_stats")
+            .ok_or_else(|| bad(path, "norm_stats", "missing"))?;
         let feature = |name: &str| -> Result<Option<FeatureStats>> {
-            let Some(f) = ns.get(name) else { return Ok(None) };
-            let Some((ka, kb)) = mode.stat_names() else { return Ok(None) };
+            let Some(f) = ns.get(name) else {
+                return Ok(None);
+            };
+            let Some((ka, kb)) = mode.stat_names() else {
+                return Ok(None);
+            };
             let vec = |k: &str| -> Result<Vec<f64>> {
                 let key = format!("norm_stats.{name}.{k}");
-                let arr = f.get(k).and_then(Value::as_array).ok_or_else(|| bad(path, &key, "missing or not a list"))?;
-                arr.iter().map(|v| v.as_f64().ok_or_else(|| bad(path, &key, "non-numeric entry"))).collect()
+                let arr = f
+                    .get(k)
+                    .and_then(Value::as_array)
+                    .ok_or_else(|| bad(path, &key, "missing or not a list"))?;
+                arr.iter()
+                    .map(|v| {
+                        v.as_f64()
+                            .ok_or_else(|| bad(path, &key, "non-numeric entry"))
+                    })
+                    .collect()
             };
             let (a, b) = (vec(ka)?, vec(kb)?);
             if a.len() != b.len() {
-                return Err(bad(path, &format!("norm_stats.{name}"), format!("{ka} has {} values, {kb} has {}", a.len(), b.len())));
+                return Err(bad(
+                    path,
+                    &format!("norm_stats.{name}"),
+                    format!("{ka} has {} values, {kb} has {}", a.len(), b.len()),
+                ));
             }
-            Ok(Some(FeatureStats { mode, flavor: Flavor::Openpi, a, b, origin: path.display().to_string() }))
+            Ok(Some(FeatureStats {
+                mode,
+                flavor: Flavor::Openpi,
+                a,
+                b,
+                origin: path.display().to_string(),
+            }))
         };
-        Ok(Self { state: feature("state")?, action: feature("actions")? })
+        Ok(Self {
+            state: feature("state")?,
+            action: feature("actions")?,
+        })
     }
 
     fn load_lerobot(dir: &Path) -> Result<(Self, Vec<Warning>)> {
         let mut warnings = Vec::new();
         let pre = dir.join("policy_preprocessor.json");
-        let state = load_lerobot_feature(dir, &pre, "normalizer_processor", "STATE", "observation.state")?;
+        let state = load_lerobot_feature(
+            dir,
+            &pre,
+            "normalizer_processor",
+            "STATE",
+            "observation.state",
+        )?;
         if state.is_none() {
-            warnings.push(Warning(format!("{}: no state stats, state passes through unnormalised", pre.display())));
+            warnings.push(Warning(format!(
+                "{}: no state stats, state passes through unnormalised",
+                pre.display()
+            )));
         }
         let post = dir.join("policy_postprocessor.json");
         let action = if post.is_file() {
             load_lerobot_feature(dir, &post, "unnormalizer_processor", "ACTION", "action")?
         } else {
             // Same stats are usually in the preprocessor too (it normalises training actions).
-            warnings.push(Warning(format!("{} missing; using action stats from {}", post.display(), pre.display())));
+            warnings.push(Warning(format!(
+                "{} missing; using action stats from {}",
+                post.display(),
+                pre.display()
+            )));
             load_lerobot_feature(dir, &pre, "normalizer_processor", "ACTION", "action")?
         };
         if action.is_none() {
-            warnings.push(Warning(format!("{}: no action stats, actions are returned unnormalised", dir.display())));
+            warnings.push(Warning(format!(
+                "{}: no action stats, actions are returned unnormalised",
+                dir.display()
+            )));
         }
         Ok((Self { state, action }, warnings))
     }
@@ -234,7 +286,9 @@ impl Normalizer {
         if let Some((index, &value)) = state.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(PreprocessError::NonFiniteState { index, value });
         }
-        let Some(st) = &self.state else { return Ok(state.to_vec()) };
+        let Some(st) = &self.state else {
+            return Ok(state.to_vec());
+        };
         // lerobot broadcasts stats against the state, so lengths must agree;
         // openpi slices the stats to the state's length, so shorter is fine.
         let ok = match st.flavor {
@@ -248,14 +302,27 @@ impl Normalizer {
                 origin: format!("state stats in {}", st.origin),
             });
         }
-        Ok(state.iter().enumerate().map(|(i, &x)| st.normalize(i, x)).collect())
+        Ok(state
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| st.normalize(i, x))
+            .collect())
     }
 
     /// Model output chunk (rows of `model_dim`, e.g. 32 padded dims) ->
     /// robot actions: rows cut to `action_dim`, then un-normalised.
-    pub fn unnormalize_actions(&self, chunk: &[f32], model_dim: usize, action_dim: usize) -> Result<Vec<f32>> {
+    pub fn unnormalize_actions(
+        &self,
+        chunk: &[f32],
+        model_dim: usize,
+        action_dim: usize,
+    ) -> Result<Vec<f32>> {
         if model_dim == 0 || !chunk.len().is_multiple_of(model_dim) || action_dim > model_dim {
-            return Err(PreprocessError::ActionChunkShape { got: chunk.len(), model_dim, action_dim });
+            return Err(PreprocessError::ActionChunkShape {
+                got: chunk.len(),
+                model_dim,
+                action_dim,
+            });
         }
         if let Some(st) = &self.action {
             let stats_dim = st.a.len();
@@ -264,7 +331,11 @@ impl Normalizer {
                 Flavor::Openpi => true, // extra dims pass through, as openpi does
             };
             if !ok {
-                return Err(PreprocessError::ActionDim { action_dim, stats_dim, origin: st.origin.clone() });
+                return Err(PreprocessError::ActionDim {
+                    action_dim,
+                    stats_dim,
+                    origin: st.origin.clone(),
+                });
             }
         }
         let mut out = Vec::with_capacity(chunk.len() / model_dim * action_dim);
@@ -305,15 +376,32 @@ fn load_lerobot_feature(
     preferred_key: &str,
 ) -> Result<Option<FeatureStats>> {
     let cfg = read_json(config_path)?;
-    let steps = cfg.get("steps").and_then(Value::as_array).ok_or_else(|| bad(config_path, "steps", "missing or not a list"))?;
-    let Some(step) = steps.iter().find(|s| s.get("registry_name").and_then(Value::as_str) == Some(registry_name)) else {
+    let steps = cfg
+        .get("steps")
+        .and_then(Value::as_array)
+        .ok_or_else(|| bad(config_path, "steps", "missing or not a list"))?;
+    let Some(step) = steps
+        .iter()
+        .find(|s| s.get("registry_name").and_then(Value::as_str) == Some(registry_name))
+    else {
         return Ok(None);
     };
-    let c = step.get("config").ok_or_else(|| bad(config_path, "config", "missing in normaliser step"))?;
+    let c = step
+        .get("config")
+        .ok_or_else(|| bad(config_path, "config", "missing in normaliser step"))?;
     let eps = c.get("eps").and_then(Value::as_f64).unwrap_or(1e-8) as f32;
-    let mode_str = c.get("norm_map").and_then(|m| m.get(feature_type)).and_then(Value::as_str).unwrap_or("IDENTITY");
-    let mode = NormMode::parse(mode_str)
-        .ok_or_else(|| bad(config_path, &format!("norm_map.{feature_type}"), format!("unknown mode {mode_str:?}")))?;
+    let mode_str = c
+        .get("norm_map")
+        .and_then(|m| m.get(feature_type))
+        .and_then(Value::as_str)
+        .unwrap_or("IDENTITY");
+    let mode = NormMode::parse(mode_str).ok_or_else(|| {
+        bad(
+            config_path,
+            &format!("norm_map.{feature_type}"),
+            format!("unknown mode {mode_str:?}"),
+        )
+    })?;
     // The feature key: the one of this type, preferring the standard name.
     let features = c.get("features").and_then(Value::as_object);
     let mut keys: Vec<&str> = features
@@ -326,32 +414,59 @@ fn load_lerobot_feature(
         .unwrap_or_default();
     keys.sort_by_key(|k| *k != preferred_key);
     let key = keys.first().copied().unwrap_or(preferred_key);
-    let Some((sa, sb)) = mode.stat_names() else { return Ok(None) };
+    let Some((sa, sb)) = mode.stat_names() else {
+        return Ok(None);
+    };
     let Some(file) = step.get("state_file").and_then(Value::as_str) else {
         return Ok(None); // no stats saved: lerobot skips normalisation
     };
     let st_path = dir.join(file);
     let bytes = std::fs::read(&st_path).map_err(|e| bad(&st_path, "-", e.to_string()))?;
-    let tensors = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(&st_path, "-", e.to_string()))?;
+    let tensors = safetensors::SafeTensors::deserialize(&bytes)
+        .map_err(|e| bad(&st_path, "-", e.to_string()))?;
     // lerobot would silently skip a feature whose stats are absent; a pi0.5
     // checkpoint configured for QUANTILES without them is broken, so say so.
     let read = |stat: &str| -> Result<Vec<f64>> {
         let name = format!("{key}.{stat}");
-        let t = tensors
-            .tensor(&name)
-            .map_err(|_| bad(&st_path, &name, format!("missing; {mode_str} normalisation needs {sa} and {sb}")))?;
+        let t = tensors.tensor(&name).map_err(|_| {
+            bad(
+                &st_path,
+                &name,
+                format!("missing; {mode_str} normalisation needs {sa} and {sb}"),
+            )
+        })?;
         let data = t.data();
         Ok(match t.dtype() {
-            safetensors::Dtype::F32 => data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64).collect(),
-            safetensors::Dtype::F64 => {
-                data.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8]))).collect()
+            safetensors::Dtype::F32 => data
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64)
+                .collect(),
+            safetensors::Dtype::F64 => data
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+                .collect(),
+            other => {
+                return Err(bad(
+                    &st_path,
+                    &name,
+                    format!("dtype {other:?} not supported (want F32 or F64)"),
+                ))
             }
-            other => return Err(bad(&st_path, &name, format!("dtype {other:?} not supported (want F32 or F64)"))),
         })
     };
     let (a, b) = (read(sa)?, read(sb)?);
     if a.len() != b.len() {
-        return Err(bad(&st_path, key, format!("{sa} has {} values, {sb} has {}", a.len(), b.len())));
+        return Err(bad(
+            &st_path,
+            key,
+            format!("{sa} has {} values, {sb} has {}", a.len(), b.len()),
+        ));
     }
-    Ok(Some(FeatureStats { mode, flavor: Flavor::Lerobot { eps }, a, b, origin: st_path.display().to_string() }))
+    Ok(Some(FeatureStats {
+        mode,
+        flavor: Flavor::Lerobot { eps },
+        a,
+        b,
+        origin: st_path.display().to_string(),
+    }))
 }

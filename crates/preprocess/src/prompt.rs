@@ -53,8 +53,14 @@ pub fn format_prompt(task: &str, normalized_state: &[f32]) -> Result<String> {
         // that is never what the operator meant, so refuse it.
         return Err(PreprocessError::EmptyPrompt);
     }
-    let bins: Vec<String> = discretize_state(normalized_state).iter().map(|b| b.to_string()).collect();
-    Ok(format!("Task: {cleaned}, State: {};\nAction: ", bins.join(" ")))
+    let bins: Vec<String> = discretize_state(normalized_state)
+        .iter()
+        .map(|b| b.to_string())
+        .collect();
+    Ok(format!(
+        "Task: {cleaned}, State: {};\nAction: ",
+        bins.join(" ")
+    ))
 }
 
 /// Model-ready prompt tokens, always exactly `max_len` long.
@@ -93,7 +99,10 @@ impl PromptTokenizer {
     /// Pad id: `<pad>` if the vocab has it, else 0 (openpi pads with 0; Gemma's `<pad>` is 0).
     pub fn from_file(path: impl AsRef<Path>, max_len: usize) -> Result<Self> {
         let path = path.as_ref();
-        let err = |reason: String| PreprocessError::Tokenizer { path: path.to_path_buf(), reason };
+        let err = |reason: String| PreprocessError::Tokenizer {
+            path: path.to_path_buf(),
+            reason,
+        };
         if max_len == 0 {
             return Err(err("tokenizer_max_length must be > 0".into()));
         }
@@ -103,7 +112,10 @@ impl PromptTokenizer {
             None => (0, tokenizer.id_to_token(0).unwrap_or_default()),
         };
         tokenizer
-            .with_truncation(Some(TruncationParams { max_length: max_len, ..Default::default() }))
+            .with_truncation(Some(TruncationParams {
+                max_length: max_len,
+                ..Default::default()
+            }))
             .map_err(|e| err(e.to_string()))?;
         tokenizer.with_padding(Some(PaddingParams {
             strategy: PaddingStrategy::Fixed(max_len),
@@ -127,7 +139,10 @@ impl PromptTokenizer {
 
     /// Tokenize an already formatted prompt (BOS added, padded/truncated).
     pub fn encode_raw(&self, prompt: &str) -> Result<Tokenized> {
-        let enc = self.tokenizer.encode(prompt, true).map_err(|e| PreprocessError::Encode(e.to_string()))?;
+        let enc = self
+            .tokenizer
+            .encode(prompt, true)
+            .map_err(|e| PreprocessError::Encode(e.to_string()))?;
         Ok(Tokenized {
             tokens: enc.get_ids().iter().map(|&i| i as i64).collect(),
             mask: enc.get_attention_mask().iter().map(|&m| m != 0).collect(),

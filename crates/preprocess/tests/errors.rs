@@ -5,7 +5,9 @@ use std::path::PathBuf;
 use vla_preprocess::*;
 
 fn fix(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(name)
 }
 
 fn tmpdir(name: &str) -> PathBuf {
@@ -31,11 +33,17 @@ fn unreadable_image_names_the_path() {
 #[test]
 fn bad_buffers_and_degenerate_resize_are_errors() {
     let e = RgbImage::from_hwc(4, 4, vec![0; 47]).unwrap_err();
-    assert!(e.to_string().contains("48") && e.to_string().contains("47"), "{e}");
+    assert!(
+        e.to_string().contains("48") && e.to_string().contains("47"),
+        "{e}"
+    );
     assert!(RgbImage::from_chw(4, 4, &[0; 10]).is_err());
     // PIL raises here (width 5 * 32/200 -> 0 pixels); we refuse it too.
     let thin = RgbImage::from_hwc(5, 200, vec![7; 3000]).unwrap();
-    assert!(matches!(resize_with_pad(&thin, 32, 32), Err(PreprocessError::DegenerateResize { .. })));
+    assert!(matches!(
+        resize_with_pad(&thin, 32, 32),
+        Err(PreprocessError::DegenerateResize { .. })
+    ));
     let empty = RgbImage::from_hwc(0, 0, vec![]).unwrap();
     assert!(resize_with_pad(&empty, 32, 32).is_err());
 }
@@ -44,7 +52,10 @@ fn bad_buffers_and_degenerate_resize_are_errors() {
 fn state_errors_name_index_and_lengths() {
     let tok = PromptTokenizer::from_file(fix("tokenizer.json"), 32).unwrap();
     let e = tok.encode("pick", &[0.0, f32::NAN]).unwrap_err();
-    assert!(matches!(e, PreprocessError::NonFiniteState { index: 1, .. }), "{e}");
+    assert!(
+        matches!(e, PreprocessError::NonFiniteState { index: 1, .. }),
+        "{e}"
+    );
     assert!(e.to_string().contains("state[1]"));
     let e = tok.encode(" \n\t ", &[0.0]).unwrap_err();
     assert!(matches!(e, PreprocessError::EmptyPrompt));
@@ -53,16 +64,29 @@ fn state_errors_name_index_and_lengths() {
     assert!(w.is_empty());
     let e = norm.normalize_state(&[0.0; 4]).unwrap_err();
     let msg = e.to_string();
-    assert!(msg.contains("expected 6") && msg.contains("got 4") || msg.contains("4 values, expected 6"), "{msg}");
-    let e = norm.normalize_state(&[0.0, 0.0, f32::INFINITY, 0.0, 0.0, 0.0]).unwrap_err();
+    assert!(
+        msg.contains("expected 6") && msg.contains("got 4") || msg.contains("4 values, expected 6"),
+        "{msg}"
+    );
+    let e = norm
+        .normalize_state(&[0.0, 0.0, f32::INFINITY, 0.0, 0.0, 0.0])
+        .unwrap_err();
     assert!(e.to_string().contains("state[2]"), "{e}");
-    assert!(norm.unnormalize_actions(&[0.0; 10], 8, 5).is_err(), "10 is not rows of 8");
-    assert!(norm.unnormalize_actions(&[0.0; 16], 8, 6).is_err(), "stats cover 5 action dims");
+    assert!(
+        norm.unnormalize_actions(&[0.0; 10], 8, 5).is_err(),
+        "10 is not rows of 8"
+    );
+    assert!(
+        norm.unnormalize_actions(&[0.0; 16], 8, 6).is_err(),
+        "stats cover 5 action dims"
+    );
 }
 
 #[test]
 fn tokenizer_file_errors_name_the_file() {
-    let e = PromptTokenizer::from_file("/nope/tokenizer.json", 48).err().unwrap();
+    let e = PromptTokenizer::from_file("/nope/tokenizer.json", 48)
+        .err()
+        .unwrap();
     assert!(e.to_string().contains("/nope/tokenizer.json"), "{e}");
 }
 
@@ -73,7 +97,11 @@ fn missing_stats_is_identity_with_warning() {
     assert_eq!(warnings.len(), 1);
     assert!(warnings[0].to_string().contains("no normalisation stats"));
     assert_eq!(norm.normalize_state(&[0.5, -3.0]).unwrap(), vec![0.5, -3.0]);
-    assert_eq!(norm.unnormalize_actions(&[1.0, 2.0, 3.0, 4.0], 2, 1).unwrap(), vec![1.0, 3.0]);
+    assert_eq!(
+        norm.unnormalize_actions(&[1.0, 2.0, 3.0, 4.0], 2, 1)
+            .unwrap(),
+        vec![1.0, 3.0]
+    );
 }
 
 #[test]
@@ -85,7 +113,11 @@ fn bad_stats_files_name_file_and_key() {
     assert!(e.to_string().contains("norm_stats.json"), "{e}");
     // openpi stats without the quantiles π0.5 needs.
     let d = tmpdir("noq");
-    std::fs::write(d.join("norm_stats.json"), r#"{"norm_stats": {"state": {"mean": [0], "std": [1]}}}"#).unwrap();
+    std::fs::write(
+        d.join("norm_stats.json"),
+        r#"{"norm_stats": {"state": {"mean": [0], "std": [1]}}}"#,
+    )
+    .unwrap();
     let e = Normalizer::load(&d).unwrap_err();
     assert!(e.to_string().contains("norm_stats.state.q01"), "{e}");
     // lerobot config pointing at a safetensors file that lacks q99.
@@ -93,12 +125,23 @@ fn bad_stats_files_name_file_and_key() {
     let src = fix("ckpt_lerobot_quantiles");
     let cfg = std::fs::read_to_string(src.join("policy_preprocessor.json")).unwrap();
     std::fs::write(d.join("policy_preprocessor.json"), &cfg).unwrap();
-    std::fs::write(d.join("policy_preprocessor_step_1_normalizer_processor.safetensors"), b"\x08\0\0\0\0\0\0\0{}      ")
-        .unwrap();
+    std::fs::write(
+        d.join("policy_preprocessor_step_1_normalizer_processor.safetensors"),
+        b"\x08\0\0\0\0\0\0\0{}      ",
+    )
+    .unwrap();
     let e = Normalizer::load(&d).unwrap_err();
-    assert!(e.to_string().contains("policy_preprocessor_step_1_normalizer_processor.safetensors"), "{e}");
+    assert!(
+        e.to_string()
+            .contains("policy_preprocessor_step_1_normalizer_processor.safetensors"),
+        "{e}"
+    );
     // Mode typo in norm_map.
-    std::fs::write(d.join("policy_preprocessor.json"), cfg.replace("\"STATE\": \"QUANTILES\"", "\"STATE\": \"QUANTILS\"")).unwrap();
+    std::fs::write(
+        d.join("policy_preprocessor.json"),
+        cfg.replace("\"STATE\": \"QUANTILES\"", "\"STATE\": \"QUANTILS\""),
+    )
+    .unwrap();
     let e = Normalizer::load(&d).unwrap_err();
     assert!(e.to_string().contains("norm_map.STATE"), "{e}");
 }

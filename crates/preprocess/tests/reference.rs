@@ -8,7 +8,9 @@ use serde_json::Value;
 use vla_preprocess::*;
 
 fn fix(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(name)
 }
 
 fn json(name: &str) -> Value {
@@ -16,7 +18,11 @@ fn json(name: &str) -> Value {
 }
 
 fn f32s(v: &Value) -> Vec<f32> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap() as f32)
+        .collect()
 }
 
 #[test]
@@ -26,13 +32,30 @@ fn resize_with_pad_matches_openpi_client_exactly() {
     assert!(cases.len() >= 10);
     for c in cases {
         let img = load_image(fix(c["input"].as_str().unwrap())).unwrap();
-        assert_eq!((img.height, img.width), (c["height"].as_u64().unwrap() as usize, c["width"].as_u64().unwrap() as usize));
+        assert_eq!(
+            (img.height, img.width),
+            (
+                c["height"].as_u64().unwrap() as usize,
+                c["width"].as_u64().unwrap() as usize
+            )
+        );
         let t = c["target"].as_u64().unwrap() as usize;
         let expected = std::fs::read(fix(c["expected_hwc_u8"].as_str().unwrap())).unwrap();
         let got = resize_with_pad(&img, t, t).unwrap();
         assert_eq!((got.width, got.height), (t, t));
-        let diffs = got.data.iter().zip(&expected).filter(|(a, b)| a != b).count();
-        assert_eq!(diffs, 0, "{} -> {t}: {diffs} of {} bytes differ from PIL", c["input"], expected.len());
+        let diffs = got
+            .data
+            .iter()
+            .zip(&expected)
+            .filter(|(a, b)| a != b)
+            .count();
+        assert_eq!(
+            diffs,
+            0,
+            "{} -> {t}: {diffs} of {} bytes differ from PIL",
+            c["input"],
+            expected.len()
+        );
     }
 }
 
@@ -63,12 +86,17 @@ fn model_image_is_chw_in_minus_one_one() {
     let img = RgbImage::from_hwc(2, 1, vec![0, 255, 51, 128, 1, 254]).unwrap();
     let px = to_model_image(&img);
     // channel-major: R0 R1 G0 G1 B0 B1, value = x / 255 * 2 - 1 in f32
-    let want: Vec<f32> = [0u8, 128, 255, 1, 51, 254].iter().map(|&x| x as f32 / 255.0 * 2.0 - 1.0).collect();
+    let want: Vec<f32> = [0u8, 128, 255, 1, 51, 254]
+        .iter()
+        .map(|&x| x as f32 / 255.0 * 2.0 - 1.0)
+        .collect();
     assert_eq!(px, want);
     assert_eq!(px[0], -1.0);
     assert_eq!(px[4 - 2], 1.0);
     let missing = ImagePreprocessor::new(4).process_optional(None).unwrap();
-    assert!(!missing.mask && missing.pixels.iter().all(|&v| v == -1.0) && missing.pixels.len() == 48);
+    assert!(
+        !missing.mask && missing.pixels.iter().all(|&v| v == -1.0) && missing.pixels.len() == 48
+    );
 }
 
 #[test]
@@ -79,10 +107,23 @@ fn prompts_match_reference_tokenizer() {
         let tok = PromptTokenizer::from_file(fix("tokenizer.json"), max_len).unwrap();
         let task = c["task"].as_str().unwrap();
         let state = f32s(&c["state"]);
-        assert_eq!(format_prompt(task, &state).unwrap(), c["full_prompt"].as_str().unwrap());
+        assert_eq!(
+            format_prompt(task, &state).unwrap(),
+            c["full_prompt"].as_str().unwrap()
+        );
         let got = tok.encode(task, &state).unwrap();
-        let want: Vec<i64> = c["tokens"].as_array().unwrap().iter().map(|v| v.as_i64().unwrap()).collect();
-        let mask: Vec<bool> = c["mask"].as_array().unwrap().iter().map(|v| v.as_bool().unwrap()).collect();
+        let want: Vec<i64> = c["tokens"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_i64().unwrap())
+            .collect();
+        let mask: Vec<bool> = c["mask"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_bool().unwrap())
+            .collect();
         assert_eq!(got.tokens, want, "{task:?}");
         assert_eq!(got.mask, mask, "{task:?}");
         assert_eq!(got.truncated, c["truncated"].as_bool().unwrap(), "{task:?}");
@@ -95,27 +136,45 @@ fn prompts_match_reference_tokenizer() {
 #[test]
 fn discretize_matches_numpy_edges() {
     // bins: digitize(x, linspace(-1,1,257)[:-1]) - 1
-    assert_eq!(discretize_state(&[-1.0, -1.0001, 1.0, 5.0, 0.0, -0.0, 0.0078125, 0.0078124]), vec![0, -1, 255, 255, 128, 128, 129, 128]);
+    assert_eq!(
+        discretize_state(&[-1.0, -1.0001, 1.0, 5.0, 0.0, -0.0, 0.0078125, 0.0078124]),
+        vec![0, -1, 255, 255, 128, 128, 129, 128]
+    );
 }
 
 fn check_norm_case(c: &Value) {
     let dir = fix(c["dir"].as_str().unwrap());
     let (norm, warnings) = Normalizer::load(&dir).unwrap();
     assert!(warnings.is_empty(), "{warnings:?}");
-    for (s, e) in c["states"].as_array().unwrap().iter().zip(c["expected_states"].as_array().unwrap()) {
+    for (s, e) in c["states"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(c["expected_states"].as_array().unwrap())
+    {
         let got = norm.normalize_state(&f32s(s)).unwrap();
         let want = f32s(e);
         for (i, (g, w)) in got.iter().zip(&want).enumerate() {
-            assert!(g.to_bits() == w.to_bits(), "{}: state[{i}] {g} != reference {w}", c["dir"]);
+            assert!(
+                g.to_bits() == w.to_bits(),
+                "{}: state[{i}] {g} != reference {w}",
+                c["dir"]
+            );
         }
     }
     let model_dim = c["model_dim"].as_u64().unwrap() as usize;
     let action_dim = c["action_dim"].as_u64().unwrap() as usize;
-    let got = norm.unnormalize_actions(&f32s(&c["chunk"]), model_dim, action_dim).unwrap();
+    let got = norm
+        .unnormalize_actions(&f32s(&c["chunk"]), model_dim, action_dim)
+        .unwrap();
     let want = f32s(&c["expected_actions"]);
     assert_eq!(got.len(), want.len());
     for (i, (g, w)) in got.iter().zip(&want).enumerate() {
-        assert!(g.to_bits() == w.to_bits(), "{}: action[{i}] {g} != reference {w}", c["dir"]);
+        assert!(
+            g.to_bits() == w.to_bits(),
+            "{}: action[{i}] {g} != reference {w}",
+            c["dir"]
+        );
     }
 }
 
@@ -139,6 +198,10 @@ fn pillow12_pass_order_is_available() {
         let t = c["target"].as_u64().unwrap() as usize;
         let expected = std::fs::read(fix(c["expected_hwc_u8"].as_str().unwrap())).unwrap();
         let got = resize_with_pad_with(&img, t, t, PilVersion::Pillow12).unwrap();
-        assert!(got.data == expected, "{} -> {t} differs from Pillow 12", c["input"]);
+        assert!(
+            got.data == expected,
+            "{} -> {t} differs from Pillow 12",
+            c["input"]
+        );
     }
 }

@@ -23,7 +23,10 @@ fn run() -> Result<(), String> {
     let mut args = std::env::args().skip(1);
     while let Some(flag) = args.next() {
         let mut val = || args.next().ok_or_else(|| format!("{flag} needs a value"));
-        let num = |s: String| s.parse::<u64>().map_err(|e| format!("bad number {s:?}: {e}"));
+        let num = |s: String| {
+            s.parse::<u64>()
+                .map_err(|e| format!("bad number {s:?}: {e}"))
+        };
         match flag.as_str() {
             "--host" => config.host = val()?,
             "--port" => config.port = num(val()?)?.try_into().map_err(|_| "port out of range")?,
@@ -41,7 +44,9 @@ fn run() -> Result<(), String> {
         }
     }
     let shutdown = ShutdownHandle::new();
-    shutdown.install_signal_handler().map_err(|e| e.to_string())?;
+    shutdown
+        .install_signal_handler()
+        .map_err(|e| e.to_string())?;
     let server = Server::bind(config).map_err(|e| e.to_string())?;
     println!("listening on ws://{}", server.local_addr());
     let stats = server.run(policy, &shutdown).map_err(|e| e.to_string())?;

@@ -90,7 +90,9 @@ impl From<i64> for Value {
 }
 impl From<usize> for Value {
     fn from(x: usize) -> Self {
-        i64::try_from(x).map(Value::Int).unwrap_or(Value::UInt(x as u64))
+        i64::try_from(x)
+            .map(Value::Int)
+            .unwrap_or(Value::UInt(x as u64))
     }
 }
 impl From<bool> for Value {
@@ -127,11 +129,31 @@ pub struct DType {
 }
 
 impl DType {
-    pub const BOOL: DType = DType { kind: DKind::Bool, size: 1, big_endian: false };
-    pub const U8: DType = DType { kind: DKind::UInt, size: 1, big_endian: false };
-    pub const I64: DType = DType { kind: DKind::Int, size: 8, big_endian: false };
-    pub const F32: DType = DType { kind: DKind::Float, size: 4, big_endian: false };
-    pub const F64: DType = DType { kind: DKind::Float, size: 8, big_endian: false };
+    pub const BOOL: DType = DType {
+        kind: DKind::Bool,
+        size: 1,
+        big_endian: false,
+    };
+    pub const U8: DType = DType {
+        kind: DKind::UInt,
+        size: 1,
+        big_endian: false,
+    };
+    pub const I64: DType = DType {
+        kind: DKind::Int,
+        size: 8,
+        big_endian: false,
+    };
+    pub const F32: DType = DType {
+        kind: DKind::Float,
+        size: 4,
+        big_endian: false,
+    };
+    pub const F64: DType = DType {
+        kind: DKind::Float,
+        size: 8,
+        big_endian: false,
+    };
 
     /// Parse a numpy dtype string. Returns `None` for anything the codec does not support
     /// (object, void, complex, datetime, ...).
@@ -165,7 +187,11 @@ impl DType {
             DKind::Bytes if n > 0 => n,
             _ => return None,
         };
-        Some(DType { kind, size, big_endian })
+        Some(DType {
+            kind,
+            size,
+            big_endian,
+        })
     }
 
     /// numpy-style name for messages: `float32`, `uint8`, `bool`, `<U5`.
@@ -275,7 +301,11 @@ impl NdArray {
             },
             DKind::Unicode | DKind::Bytes => return None,
         };
-        Some((0..self.len()).map(|i| conv(self.item(i), d.size)).collect())
+        Some(
+            (0..self.len())
+                .map(|i| conv(self.item(i), d.size))
+                .collect(),
+        )
     }
 
     /// Convert a numeric array to `f32`s. `None` for string dtypes.
@@ -288,7 +318,8 @@ impl NdArray {
                     .collect(),
             );
         }
-        self.to_f64_vec().map(|v| v.into_iter().map(|x| x as f32).collect())
+        self.to_f64_vec()
+            .map(|v| v.into_iter().map(|x| x as f32).collect())
     }
 
     /// The text of a 0-d (or 1-element) `U`/`S` array, e.g. `np.array("pick up")`.
@@ -313,7 +344,11 @@ impl NdArray {
                 Some(s)
             }
             DKind::Bytes => {
-                let end = self.data.iter().position(|&b| b == 0).unwrap_or(self.data.len());
+                let end = self
+                    .data
+                    .iter()
+                    .position(|&b| b == 0)
+                    .unwrap_or(self.data.len());
                 String::from_utf8(self.data[..end].to_vec()).ok()
             }
             _ => None,
@@ -371,7 +406,10 @@ pub fn decode(bytes: &[u8]) -> Result<Value, DecodeError> {
     let mut r = Reader { buf: bytes, pos: 0 };
     let v = r.value(0)?;
     if r.pos != bytes.len() {
-        return Err(DecodeError::Trailing { trailing: bytes.len() - r.pos, total: bytes.len() });
+        return Err(DecodeError::Trailing {
+            trailing: bytes.len() - r.pos,
+            total: bytes.len(),
+        });
     }
     Ok(v)
 }
@@ -390,7 +428,10 @@ impl<'a> Reader<'a> {
     fn take(&mut self, n: usize) -> Result<&'a [u8], DecodeError> {
         let avail = self.buf.len() - self.pos;
         if n > avail {
-            return Err(DecodeError::Truncated { offset: self.pos, needed: n - avail });
+            return Err(DecodeError::Truncated {
+                offset: self.pos,
+                needed: n - avail,
+            });
         }
         let s = &self.buf[self.pos..self.pos + n];
         self.pos += n;
@@ -415,7 +456,10 @@ impl<'a> Reader<'a> {
         self.buf.len() - self.pos
     }
     fn invalid(&self, offset: usize, reason: impl Into<String>) -> DecodeError {
-        DecodeError::Invalid { offset, reason: reason.into() }
+        DecodeError::Invalid {
+            offset,
+            reason: reason.into(),
+        }
     }
     fn string(&mut self, n: usize) -> Result<String, DecodeError> {
         let at = self.pos;
@@ -520,7 +564,10 @@ impl<'a> Reader<'a> {
             Value::Str(s) => Ok(Key::Str(s)),
             Value::Bin(b) => Ok(Key::Bin(b)),
             Value::Int(i) => Ok(Key::Str(i.to_string())),
-            other => Err(self.invalid(at, format!("map key must be a string, got {}", other.describe()))),
+            other => Err(self.invalid(
+                at,
+                format!("map key must be a string, got {}", other.describe()),
+            )),
         }
     }
 
@@ -535,9 +582,8 @@ impl<'a> Reader<'a> {
             let kat = self.pos;
             let key = match self.key()? {
                 Key::Str(s) => s,
-                Key::Bin(b) => {
-                    String::from_utf8(b).map_err(|_| self.invalid(kat, "bin map key is not UTF-8"))?
-                }
+                Key::Bin(b) => String::from_utf8(b)
+                    .map_err(|_| self.invalid(kat, "bin map key is not UTF-8"))?,
             };
             let v = self.value(depth + 1)?;
             if key == "__ndarray__" || key == "__npgeneric__" {
@@ -565,7 +611,10 @@ fn dtype_of(entries: &mut Vec<(String, Value)>) -> Result<DType, DecodeError> {
         Some(Value::Str(s)) => s,
         Some(Value::Bin(b)) => String::from_utf8_lossy(&b).into_owned(),
         Some(other) => {
-            return Err(DecodeError::NdArray(format!("'dtype' must be a string, got {}", other.describe())))
+            return Err(DecodeError::NdArray(format!(
+                "'dtype' must be a string, got {}",
+                other.describe()
+            )))
         }
         None => return Err(DecodeError::NdArray("missing 'dtype'".into())),
     };
@@ -578,7 +627,10 @@ fn numpy_from_map(mut entries: Vec<(String, Value)>) -> Result<Value, DecodeErro
         let data = match take_entry(&mut entries, "data") {
             Some(Value::Bin(b)) => b,
             Some(other) => {
-                return Err(DecodeError::NdArray(format!("'data' must be bytes, got {}", other.describe())))
+                return Err(DecodeError::NdArray(format!(
+                    "'data' must be bytes, got {}",
+                    other.describe()
+                )))
             }
             None => return Err(DecodeError::NdArray("missing 'data'".into())),
         };
@@ -590,18 +642,29 @@ fn numpy_from_map(mut entries: Vec<(String, Value)>) -> Result<Value, DecodeErro
                     _ => None,
                 })
                 .collect::<Option<Vec<usize>>>()
-                .ok_or_else(|| DecodeError::NdArray("'shape' must be a list of non-negative ints".into()))?,
+                .ok_or_else(|| {
+                    DecodeError::NdArray("'shape' must be a list of non-negative ints".into())
+                })?,
             Some(other) => {
-                return Err(DecodeError::NdArray(format!("'shape' must be a list, got {}", other.describe())))
+                return Err(DecodeError::NdArray(format!(
+                    "'shape' must be a list, got {}",
+                    other.describe()
+                )))
             }
             None => return Err(DecodeError::NdArray("missing 'shape'".into())),
         };
-        return NdArray::new(dtype, shape, data).map(Value::NdArray).map_err(DecodeError::NdArray);
+        return NdArray::new(dtype, shape, data)
+            .map(Value::NdArray)
+            .map_err(DecodeError::NdArray);
     }
     take_entry(&mut entries, "__npgeneric__");
     let dtype = dtype_of(&mut entries)?;
-    let value = take_entry(&mut entries, "data").ok_or_else(|| DecodeError::NdArray("numpy scalar without 'data'".into()))?;
-    Ok(Value::NpScalar(NpScalar { dtype, value: Box::new(value) }))
+    let value = take_entry(&mut entries, "data")
+        .ok_or_else(|| DecodeError::NdArray("numpy scalar without 'data'".into()))?;
+    Ok(Value::NpScalar(NpScalar {
+        dtype,
+        value: Box::new(value),
+    }))
 }
 
 // ---------------------------------------------------------------------------
@@ -697,7 +760,9 @@ mod tests {
 
     #[test]
     fn dtype_strings_roundtrip() {
-        for s in ["|b1", "|u1", "|i1", "<u2", "<i4", "<i8", "<f2", "<f4", "<f8", ">f4", "<U5", "|S3"] {
+        for s in [
+            "|b1", "|u1", "|i1", "<u2", "<i4", "<i8", "<f2", "<f4", "<f8", ">f4", "<U5", "|S3",
+        ] {
             let d = DType::parse(s).unwrap_or_else(|| panic!("parse {s}"));
             assert_eq!(d.to_string(), s);
         }
@@ -718,24 +783,39 @@ mod tests {
     #[test]
     fn hostile_lengths_are_errors_not_allocations() {
         // array32 claiming 4 billion elements, 5 bytes total
-        assert!(matches!(decode(&[0xdd, 0xff, 0xff, 0xff, 0xff]), Err(DecodeError::Truncated { .. })));
+        assert!(matches!(
+            decode(&[0xdd, 0xff, 0xff, 0xff, 0xff]),
+            Err(DecodeError::Truncated { .. })
+        ));
         // bin32 claiming 4 GiB
-        assert!(matches!(decode(&[0xc6, 0xff, 0xff, 0xff, 0xff]), Err(DecodeError::Truncated { .. })));
+        assert!(matches!(
+            decode(&[0xc6, 0xff, 0xff, 0xff, 0xff]),
+            Err(DecodeError::Truncated { .. })
+        ));
         // deep nesting
         let deep = vec![0x91u8; 10_000];
         assert!(matches!(decode(&deep), Err(DecodeError::TooDeep { .. })));
         assert!(matches!(decode(&[0xc1]), Err(DecodeError::Invalid { .. })));
-        assert!(matches!(decode(&[0xc0, 0xc0]), Err(DecodeError::Trailing { .. })));
+        assert!(matches!(
+            decode(&[0xc0, 0xc0]),
+            Err(DecodeError::Trailing { .. })
+        ));
         assert!(matches!(decode(&[]), Err(DecodeError::Truncated { .. })));
     }
 
     #[test]
     fn ndarray_size_mismatch_is_rejected() {
-        let mut v = encode(&Value::NdArray(NdArray::from_f32(vec![2], &[1.0, 2.0]).unwrap())).unwrap();
+        let mut v = encode(&Value::NdArray(
+            NdArray::from_f32(vec![2], &[1.0, 2.0]).unwrap(),
+        ))
+        .unwrap();
         // shape [2] -> [3]: last byte is the dim
         *v.last_mut().unwrap() = 3;
         let err = decode(&v).unwrap_err();
-        assert!(err.to_string().contains("needs 12 data bytes, got 8"), "{err}");
+        assert!(
+            err.to_string().contains("needs 12 data bytes, got 8"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -744,9 +824,21 @@ mod tests {
             ("a", Value::Int(-5)),
             ("b", Value::UInt(u64::MAX)),
             ("c", Value::Float(1.5)),
-            ("d", Value::Array(vec![Value::Nil, Value::Bool(false), Value::Bin(vec![1, 2])])),
-            ("e", Value::NdArray(NdArray::from_u8(vec![1, 2], vec![7, 8]).unwrap())),
-            ("f", Value::NpScalar(NpScalar { dtype: DType::F32, value: Box::new(Value::Float(0.5)) })),
+            (
+                "d",
+                Value::Array(vec![Value::Nil, Value::Bool(false), Value::Bin(vec![1, 2])]),
+            ),
+            (
+                "e",
+                Value::NdArray(NdArray::from_u8(vec![1, 2], vec![7, 8]).unwrap()),
+            ),
+            (
+                "f",
+                Value::NpScalar(NpScalar {
+                    dtype: DType::F32,
+                    value: Box::new(Value::Float(0.5)),
+                }),
+            ),
         ]);
         assert_eq!(decode(&encode(&v).unwrap()).unwrap(), v);
     }

@@ -89,6 +89,7 @@ impl ServedPolicy for FakePolicy {
         }
         let mean = image.data.iter().map(|&x| x as f64).sum::<f64>() / image.data.len() as f64;
         let actions = self.expected_actions(&state, mean, prompt.chars().count());
-        Ok(PolicyReply::new(actions, self.chunk_size, self.action_dim).with_execution_horizon(self.execution_horizon))
+        Ok(PolicyReply::new(actions, self.chunk_size, self.action_dim)
+            .with_execution_horizon(self.execution_horizon))
     }
 }

@@ -24,7 +24,12 @@ pub fn read_head(stream: &mut TcpStream) -> io::Result<Head> {
         let n = match stream.read(&mut chunk) {
             Ok(0) => return Ok(Head::Incomplete),
             Ok(n) => n,
-            Err(e) if matches!(e.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut) => {
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                ) =>
+            {
                 return Ok(Head::Incomplete)
             }
             Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
@@ -82,7 +87,11 @@ pub struct PrefixedStream {
 
 impl PrefixedStream {
     pub fn new(prefix: Vec<u8>, inner: TcpStream) -> Self {
-        PrefixedStream { prefix, pos: 0, inner }
+        PrefixedStream {
+            prefix,
+            pos: 0,
+            inner,
+        }
     }
 }
 
@@ -122,7 +131,9 @@ mod tests {
         assert!(!is_health_check(b"GET / HTTP/1.1\r\n\r\n"));
         assert!(!is_health_check(b"POST /healthz HTTP/1.1\r\n\r\n"));
         assert!(!is_health_check(b"GET /healthzz HTTP/1.1\r\n\r\n"));
-        assert!(is_websocket_upgrade(b"GET / HTTP/1.1\r\nupgrade: WebSocket\r\n\r\n"));
+        assert!(is_websocket_upgrade(
+            b"GET / HTTP/1.1\r\nupgrade: WebSocket\r\n\r\n"
+        ));
         assert!(!is_websocket_upgrade(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n"));
     }
 }

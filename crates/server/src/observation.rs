@@ -18,11 +18,23 @@ pub enum ObservationError {
     #[error("missing observation key '{key}' (got: {available})")]
     Missing { key: String, available: String },
     #[error("'{key}': expected {expected}, got {got}")]
-    WrongType { key: String, expected: String, got: String },
+    WrongType {
+        key: String,
+        expected: String,
+        got: String,
+    },
     #[error("'{key}': expected shape {expected}, got {got:?}")]
-    WrongShape { key: String, expected: String, got: Vec<usize> },
+    WrongShape {
+        key: String,
+        expected: String,
+        got: Vec<usize>,
+    },
     #[error("'{key}': non-finite value ({value}) at flat index {index}")]
-    NonFinite { key: String, index: usize, value: f64 },
+    NonFinite {
+        key: String,
+        index: usize,
+        value: f64,
+    },
     #[error("'{key}': {detail}")]
     OutOfRange { key: String, detail: String },
 }
@@ -137,17 +149,28 @@ impl Observation {
         self.get(name).ok_or_else(|| {
             let mut available: Vec<&str> = self.keys().collect();
             available.truncate(32);
-            ObservationError::Missing { key: name.to_string(), available: available.join(", ") }
+            ObservationError::Missing {
+                key: name.to_string(),
+                available: available.join(", "),
+            }
         })
     }
 
     fn wrong_type(name: &str, expected: &str, v: &Value) -> ObservationError {
-        ObservationError::WrongType { key: name.into(), expected: expected.into(), got: v.describe() }
+        ObservationError::WrongType {
+            key: name.into(),
+            expected: expected.into(),
+            got: v.describe(),
+        }
     }
 
     fn check_finite(name: &str, v: &[f32]) -> Result<(), ObservationError> {
         match v.iter().position(|x| !x.is_finite()) {
-            Some(index) => Err(ObservationError::NonFinite { key: name.into(), index, value: v[index] as f64 }),
+            Some(index) => Err(ObservationError::NonFinite {
+                key: name.into(),
+                index,
+                value: v[index] as f64,
+            }),
             None => Ok(()),
         }
     }
@@ -157,7 +180,11 @@ impl Observation {
         let v = self.require(name)?;
         let expected = "a numeric array";
         let (data, shape) = match v {
-            Value::NdArray(a) => (a.to_f32_vec().ok_or_else(|| Self::wrong_type(name, expected, v))?, a.shape.clone()),
+            Value::NdArray(a) => (
+                a.to_f32_vec()
+                    .ok_or_else(|| Self::wrong_type(name, expected, v))?,
+                a.shape.clone(),
+            ),
             Value::Array(items) => {
                 let data = items
                     .iter()
@@ -183,7 +210,11 @@ impl Observation {
         let (data, shape) = self.f32_array(name)?;
         match shape.as_slice() {
             [_] | [1, _] => Ok(data),
-            _ => Err(ObservationError::WrongShape { key: name.into(), expected: "[N] or [1, N]".into(), got: shape }),
+            _ => Err(ObservationError::WrongShape {
+                key: name.into(),
+                expected: "[N] or [1, N]".into(),
+                got: shape,
+            }),
         }
     }
 
@@ -191,7 +222,11 @@ impl Observation {
     pub fn f32_vector_len(&self, name: &str, len: usize) -> Result<Vec<f32>, ObservationError> {
         let v = self.f32_vector(name)?;
         if v.len() != len {
-            return Err(ObservationError::WrongShape { key: name.into(), expected: format!("[{len}]"), got: vec![v.len()] });
+            return Err(ObservationError::WrongShape {
+                key: name.into(),
+                expected: format!("[{len}]"),
+                got: vec![v.len()],
+            });
         }
         Ok(v)
     }
@@ -222,7 +257,9 @@ impl Observation {
         let src: Vec<f32> = match a.dtype.kind {
             DKind::UInt if a.dtype.size == 1 => a.data.iter().map(|&b| b as f32 / 255.0).collect(),
             DKind::Float => {
-                let f = a.to_f32_vec().ok_or_else(|| Self::wrong_type(name, expected, v))?;
+                let f = a
+                    .to_f32_vec()
+                    .ok_or_else(|| Self::wrong_type(name, expected, v))?;
                 Self::check_finite(name, &f)?;
                 if let Some(x) = f.iter().find(|x| !(-1e-3..=1.0 + 1e-3).contains(*x)) {
                     return Err(ObservationError::OutOfRange {
@@ -246,11 +283,21 @@ impl Observation {
                 out
             }
         };
-        Ok(Image { height: h, width: w, data, source_layout: layout })
+        Ok(Image {
+            height: h,
+            width: w,
+            data,
+            source_layout: layout,
+        })
     }
 
     /// [`image`](Self::image) with an exact size.
-    pub fn image_sized(&self, name: &str, height: usize, width: usize) -> Result<Image, ObservationError> {
+    pub fn image_sized(
+        &self,
+        name: &str,
+        height: usize,
+        width: usize,
+    ) -> Result<Image, ObservationError> {
         let img = self.image(name)?;
         if (img.height, img.width) != (height, width) {
             return Err(ObservationError::WrongShape {
@@ -275,7 +322,9 @@ impl Observation {
     pub fn string_opt(&self, name: &str) -> Result<Option<String>, ObservationError> {
         match self.get(name) {
             None | Some(Value::Nil) => Ok(None),
-            Some(v) => Self::as_string(v).map(Some).ok_or_else(|| Self::wrong_type(name, "a string", v)),
+            Some(v) => Self::as_string(v)
+                .map(Some)
+                .ok_or_else(|| Self::wrong_type(name, "a string", v)),
         }
     }
 
@@ -311,7 +360,11 @@ impl Observation {
             _ => return Err(Self::wrong_type(name, "a number", v)),
         };
         if !x.is_finite() {
-            return Err(ObservationError::NonFinite { key: name.into(), index: 0, value: x });
+            return Err(ObservationError::NonFinite {
+                key: name.into(),
+                index: 0,
+                value: x,
+            });
         }
         Ok(x)
     }
@@ -324,10 +377,21 @@ mod tests {
 
     fn obs() -> Observation {
         Observation::new()
-            .with("observation/state", NdArray::from_f32(vec![3], &[1.0, 2.0, 3.0]).unwrap())
+            .with(
+                "observation/state",
+                NdArray::from_f32(vec![3], &[1.0, 2.0, 3.0]).unwrap(),
+            )
             .with(
                 "observation",
-                Value::map([("images", Value::map([("wrist", NdArray::from_u8(vec![1, 2, 3], vec![0, 51, 255, 0, 0, 0]).unwrap().into())]))]),
+                Value::map([(
+                    "images",
+                    Value::map([(
+                        "wrist",
+                        NdArray::from_u8(vec![1, 2, 3], vec![0, 51, 255, 0, 0, 0])
+                            .unwrap()
+                            .into(),
+                    )]),
+                )]),
             )
             .with("prompt", "hello")
     }
@@ -335,20 +399,32 @@ mod tests {
     #[test]
     fn lookup_accepts_lerobot_openpi_and_nested_names() {
         let o = obs();
-        assert_eq!(o.f32_vector("observation.state").unwrap(), vec![1.0, 2.0, 3.0]);
-        assert_eq!(o.f32_vector("observation/state").unwrap(), vec![1.0, 2.0, 3.0]);
+        assert_eq!(
+            o.f32_vector("observation.state").unwrap(),
+            vec![1.0, 2.0, 3.0]
+        );
+        assert_eq!(
+            o.f32_vector("observation/state").unwrap(),
+            vec![1.0, 2.0, 3.0]
+        );
         let img = o.image("observation.images.wrist").unwrap();
         assert_eq!((img.height, img.width), (1, 2));
         assert_eq!(img.data[1], 0.2);
         assert_eq!(o.string("prompt").unwrap(), "hello");
-        let e = o.require("observation.images.base").unwrap_err().to_string();
+        let e = o
+            .require("observation.images.base")
+            .unwrap_err()
+            .to_string();
         assert_eq!(e, "missing observation key 'observation.images.base' (got: observation/state, observation, prompt)");
     }
 
     #[test]
     fn chw_is_transposed_to_hwc() {
         // 3x1x2 CHW: R=[1,2] G=[3,4] B=[5,6]
-        let o = Observation::new().with("im", NdArray::from_u8(vec![3, 1, 2], vec![1, 2, 3, 4, 5, 6]).unwrap());
+        let o = Observation::new().with(
+            "im",
+            NdArray::from_u8(vec![3, 1, 2], vec![1, 2, 3, 4, 5, 6]).unwrap(),
+        );
         let img = o.image("im").unwrap();
         assert_eq!(img.source_layout, ImageLayout::Chw);
         let px: Vec<u8> = img.data.iter().map(|x| (x * 255.0).round() as u8).collect();
@@ -360,13 +436,35 @@ mod tests {
         let o = Observation::new()
             .with("nan", NdArray::from_f32(vec![2], &[0.0, f32::NAN]).unwrap())
             .with("im", NdArray::from_u8(vec![4, 4], vec![0; 16]).unwrap())
-            .with("fim", NdArray::from_f32(vec![1, 1, 3], &[0.0, 2.0, 0.5]).unwrap())
-            .with("i64", NdArray::new(DType::I64, vec![1], (-3i64).to_le_bytes().to_vec()).unwrap());
-        assert_eq!(o.f32_vector("nan").unwrap_err().to_string(), "'nan': non-finite value (NaN) at flat index 1");
-        assert_eq!(o.image("im").unwrap_err().to_string(), "'im': expected shape HxWx3 or 3xHxW, got [4, 4]");
-        assert!(o.image("fim").unwrap_err().to_string().contains("must be in [0, 1], found 2"));
-        assert_eq!(o.string("i64").unwrap_err().to_string(), "'i64': expected a string, got ndarray <i8 [1]");
+            .with(
+                "fim",
+                NdArray::from_f32(vec![1, 1, 3], &[0.0, 2.0, 0.5]).unwrap(),
+            )
+            .with(
+                "i64",
+                NdArray::new(DType::I64, vec![1], (-3i64).to_le_bytes().to_vec()).unwrap(),
+            );
+        assert_eq!(
+            o.f32_vector("nan").unwrap_err().to_string(),
+            "'nan': non-finite value (NaN) at flat index 1"
+        );
+        assert_eq!(
+            o.image("im").unwrap_err().to_string(),
+            "'im': expected shape HxWx3 or 3xHxW, got [4, 4]"
+        );
+        assert!(o
+            .image("fim")
+            .unwrap_err()
+            .to_string()
+            .contains("must be in [0, 1], found 2"));
+        assert_eq!(
+            o.string("i64").unwrap_err().to_string(),
+            "'i64': expected a string, got ndarray <i8 [1]"
+        );
         assert_eq!(o.f32_vector("i64").unwrap(), vec![-3.0]);
-        assert_eq!(o.f32_vector_len("i64", 2).unwrap_err().to_string(), "'i64': expected shape [2], got [1]");
+        assert_eq!(
+            o.f32_vector_len("i64", 2).unwrap_err().to_string(),
+            "'i64': expected shape [2], got [1]"
+        );
     }
 }

@@ -43,7 +43,11 @@ pub struct InputFeature {
 
 impl InputFeature {
     pub fn new(name: impl Into<String>, dtype: impl Into<String>, shape: Vec<usize>) -> Self {
-        InputFeature { name: name.into(), dtype: dtype.into(), shape }
+        InputFeature {
+            name: name.into(),
+            dtype: dtype.into(),
+            shape,
+        }
     }
 }
 
@@ -69,17 +73,29 @@ impl Metadata {
                 .iter()
                 .map(|f| {
                     let shape = Value::Array(f.shape.iter().map(|&d| Value::from(d)).collect());
-                    (f.name.clone(), Value::map([("dtype", Value::from(f.dtype.as_str())), ("shape", shape)]))
+                    (
+                        f.name.clone(),
+                        Value::map([("dtype", Value::from(f.dtype.as_str())), ("shape", shape)]),
+                    )
                 })
                 .collect(),
         );
         let mut m = vec![
-            ("model_name".to_string(), Value::from(self.model_name.as_str())),
+            (
+                "model_name".to_string(),
+                Value::from(self.model_name.as_str()),
+            ),
             ("chunk_size".to_string(), Value::from(self.chunk_size)),
             ("action_dim".to_string(), Value::from(self.action_dim)),
-            ("execution_horizon".to_string(), Value::from(self.execution_horizon)),
+            (
+                "execution_horizon".to_string(),
+                Value::from(self.execution_horizon),
+            ),
             ("input_features".to_string(), features),
-            ("server".to_string(), Value::from(concat!("vla-server ", env!("CARGO_PKG_VERSION")))),
+            (
+                "server".to_string(),
+                Value::from(concat!("vla-server ", env!("CARGO_PKG_VERSION"))),
+            ),
         ];
         m.extend(self.extra.iter().cloned());
         Value::Map(m)
@@ -104,7 +120,14 @@ pub struct PolicyReply {
 impl PolicyReply {
     /// `execution_horizon` defaults to the whole chunk.
     pub fn new(actions: Vec<f32>, chunk_size: usize, action_dim: usize) -> Self {
-        PolicyReply { actions, chunk_size, action_dim, execution_horizon: chunk_size, policy_timing: vec![], extra: vec![] }
+        PolicyReply {
+            actions,
+            chunk_size,
+            action_dim,
+            execution_horizon: chunk_size,
+            policy_timing: vec![],
+            extra: vec![],
+        }
     }
 
     pub fn with_execution_horizon(mut self, h: usize) -> Self {
@@ -198,11 +221,16 @@ pub struct ServerTiming {
 
 /// Encode a (validated) reply frame.
 pub fn encode_reply(reply: &PolicyReply, timing: &ServerTiming) -> Result<Vec<u8>, PolicyError> {
-    let actions = NdArray::from_f32(vec![reply.chunk_size, reply.action_dim], &reply.actions).map_err(PolicyError::Internal)?;
+    let actions = NdArray::from_f32(vec![reply.chunk_size, reply.action_dim], &reply.actions)
+        .map_err(PolicyError::Internal)?;
     let policy_timing = if reply.policy_timing.is_empty() {
         vec![("infer_ms".to_string(), Value::Float(timing.infer_ms))]
     } else {
-        reply.policy_timing.iter().map(|(k, v)| (k.clone(), Value::Float(*v))).collect()
+        reply
+            .policy_timing
+            .iter()
+            .map(|(k, v)| (k.clone(), Value::Float(*v)))
+            .collect()
     };
     let mut server_timing = vec![
         ("infer_ms".to_string(), Value::Float(timing.infer_ms)),
@@ -213,7 +241,10 @@ pub fn encode_reply(reply: &PolicyReply, timing: &ServerTiming) -> Result<Vec<u8
     }
     let mut m = vec![
         ("actions".to_string(), Value::NdArray(actions)),
-        ("execution_horizon".to_string(), Value::from(reply.execution_horizon)),
+        (
+            "execution_horizon".to_string(),
+            Value::from(reply.execution_horizon),
+        ),
         ("policy_timing".to_string(), Value::Map(policy_timing)),
         ("server_timing".to_string(), Value::Map(server_timing)),
     ];

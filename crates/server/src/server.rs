@@ -5,7 +5,9 @@
 use crate::codec;
 use crate::health::{self, Head, PrefixedStream};
 use crate::observation::Observation;
-use crate::protocol::{close_code, encode_reply, PolicyError, PolicyReply, ServedPolicy, ServerTiming};
+use crate::protocol::{
+    close_code, encode_reply, PolicyError, PolicyReply, ServedPolicy, ServerTiming,
+};
 use std::collections::VecDeque;
 use std::io::{self, Read};
 use std::net::{SocketAddr, TcpListener, TcpStream, ToSocketAddrs};
@@ -58,7 +60,11 @@ impl Default for ServeConfig {
 
 impl ServeConfig {
     pub fn new(host: impl Into<String>, port: u16) -> Self {
-        ServeConfig { host: host.into(), port, ..Default::default() }
+        ServeConfig {
+            host: host.into(),
+            port,
+            ..Default::default()
+        }
     }
 }
 
@@ -132,18 +138,29 @@ struct Ctx<'a> {
 }
 
 /// Bind and serve until `shutdown` is triggered. Blocking.
-pub fn serve<P: ServedPolicy>(policy: P, config: ServeConfig, shutdown: ShutdownHandle) -> Result<ServeStats, ServeError> {
+pub fn serve<P: ServedPolicy>(
+    policy: P,
+    config: ServeConfig,
+    shutdown: ShutdownHandle,
+) -> Result<ServeStats, ServeError> {
     Server::bind(config)?.run(policy, &shutdown)
 }
 
 impl Server {
     pub fn bind(config: ServeConfig) -> Result<Server, ServeError> {
         let addr = format!("{}:{}", config.host, config.port);
-        let bind_err = |source| ServeError::Bind { addr: addr.clone(), source };
+        let bind_err = |source| ServeError::Bind {
+            addr: addr.clone(),
+            source,
+        };
         let addrs: Vec<SocketAddr> = addr.to_socket_addrs().map_err(bind_err)?.collect();
         let listener = TcpListener::bind(&addrs[..]).map_err(bind_err)?;
         let local_addr = listener.local_addr()?;
-        Ok(Server { listener, local_addr, config })
+        Ok(Server {
+            listener,
+            local_addr,
+            config,
+        })
     }
 
     pub fn local_addr(&self) -> SocketAddr {
@@ -152,12 +169,22 @@ impl Server {
 
     /// Serve until `shutdown` is triggered; returns after every connection
     /// thread and the worker have finished.
-    pub fn run<P: ServedPolicy>(self, mut policy: P, shutdown: &ShutdownHandle) -> Result<ServeStats, ServeError> {
-        let metadata = codec::encode(&policy.metadata().to_value()).map_err(|e| ServeError::Metadata(e.to_string()))?;
+    pub fn run<P: ServedPolicy>(
+        self,
+        mut policy: P,
+        shutdown: &ShutdownHandle,
+    ) -> Result<ServeStats, ServeError> {
+        let metadata = codec::encode(&policy.metadata().to_value())
+            .map_err(|e| ServeError::Metadata(e.to_string()))?;
         self.listener.set_nonblocking(true)?;
         let stats = ServeStats::default();
         let active = AtomicUsize::new(0);
-        let ctx = Ctx { config: &self.config, metadata: &metadata, shutdown, stats: &stats };
+        let ctx = Ctx {
+            config: &self.config,
+            metadata: &metadata,
+            shutdown,
+            stats: &stats,
+        };
         log::info!("vla-server listening on ws://{}", self.local_addr);
 
         thread::scope(|scope| {
@@ -185,17 +212,26 @@ impl Server {
                     continue;
                 }
                 if active.load(Ordering::SeqCst) >= self.config.max_connections {
-                    log::warn!("refusing {peer}: {} connections open", self.config.max_connections);
-                    health::respond(&mut stream, "503 Service Unavailable", "too many connections\n");
+                    log::warn!(
+                        "refusing {peer}: {} connections open",
+                        self.config.max_connections
+                    );
+                    health::respond(
+                        &mut stream,
+                        "503 Service Unavailable",
+                        "too many connections\n",
+                    );
                     continue;
                 }
                 active.fetch_add(1, Ordering::SeqCst);
                 let jobs = jobs_tx.clone();
                 let (ctx, active) = (&ctx, &active);
-                let spawned = thread::Builder::new().name(format!("vla-conn-{peer}")).spawn_scoped(scope, move || {
-                    handle_connection(stream, peer, ctx, &jobs);
-                    active.fetch_sub(1, Ordering::SeqCst);
-                });
+                let spawned = thread::Builder::new()
+                    .name(format!("vla-conn-{peer}"))
+                    .spawn_scoped(scope, move || {
+                        handle_connection(stream, peer, ctx, &jobs);
+                        active.fetch_sub(1, Ordering::SeqCst);
+                    });
                 if let Err(e) = spawned {
                     log::warn!("cannot spawn a thread for {peer}: {e}");
                     active.fetch_sub(1, Ordering::SeqCst);
@@ -211,7 +247,9 @@ impl Server {
 fn worker<P: ServedPolicy>(policy: &mut P, jobs: mpsc::Receiver<Job>, shutdown: &ShutdownHandle) {
     for job in jobs {
         if shutdown.is_triggered() {
-            let _ = job.reply.send(Err(PolicyError::Internal("server is shutting down".into())));
+            let _ = job
+                .reply
+                .send(Err(PolicyError::Internal("server is shutting down".into())));
             continue;
         }
         let queue_ms = job.enqueued.elapsed().as_secs_f64() * 1e3;
@@ -231,7 +269,11 @@ fn worker<P: ServedPolicy>(policy: &mut P, jobs: mpsc::Receiver<Job>, shutdown: 
             }
         };
         let result = result.and_then(|r| r.validate().map(|_| r));
-        let timing = ServerTiming { infer_ms, queue_ms, prev_total_ms: None };
+        let timing = ServerTiming {
+            infer_ms,
+            queue_ms,
+            prev_total_ms: None,
+        };
         let _ = job.reply.send(result.map(|r| (r, timing)));
     }
 }
@@ -268,7 +310,11 @@ fn handle_connection(mut stream: TcpStream, peer: SocketAddr, ctx: &Ctx, jobs: &
     let head = match health::read_head(&mut stream) {
         Ok(Head::Complete(h)) => h,
         Ok(Head::TooLarge) => {
-            health::respond(&mut stream, "431 Request Header Fields Too Large", "request head too large\n");
+            health::respond(
+                &mut stream,
+                "431 Request Header Fields Too Large",
+                "request head too large\n",
+            );
             return;
         }
         Ok(Head::Incomplete) | Err(_) => return,
@@ -289,13 +335,14 @@ fn handle_connection(mut stream: TcpStream, peer: SocketAddr, ctx: &Ctx, jobs: &
     wsconf.max_message_size = Some(ctx.config.max_message_bytes);
     wsconf.max_frame_size = Some(ctx.config.max_message_bytes);
     wsconf.write_buffer_size = 0;
-    let mut ws = match tungstenite::accept_with_config(PrefixedStream::new(head, stream), Some(wsconf)) {
-        Ok(ws) => ws,
-        Err(e) => {
-            log::debug!("{peer}: websocket handshake failed: {e}");
-            return;
-        }
-    };
+    let mut ws =
+        match tungstenite::accept_with_config(PrefixedStream::new(head, stream), Some(wsconf)) {
+            Ok(ws) => ws,
+            Err(e) => {
+                log::debug!("{peer}: websocket handshake failed: {e}");
+                return;
+            }
+        };
     ctx.stats.connections.fetch_add(1, Ordering::Relaxed);
     log::info!("{peer}: connected");
     let _ = ws.get_ref().inner.set_read_timeout(Some(POLL));
@@ -303,7 +350,13 @@ fn handle_connection(mut stream: TcpStream, peer: SocketAddr, ctx: &Ctx, jobs: &
         return;
     }
 
-    let mut conn = Conn { ws, peer, prev_total_ms: None, pending: VecDeque::new(), peer_closed: false };
+    let mut conn = Conn {
+        ws,
+        peer,
+        prev_total_ms: None,
+        pending: VecDeque::new(),
+        peer_closed: false,
+    };
     loop {
         if ctx.shutdown.is_triggered() {
             conn.close(close_code::GOING_AWAY, "server shutting down", false);
@@ -315,9 +368,12 @@ fn handle_connection(mut stream: TcpStream, peer: SocketAddr, ctx: &Ctx, jobs: &
         };
         let step = match msg {
             Ok(Message::Binary(bytes)) => conn.request(&bytes, ctx, jobs),
-            Ok(Message::Text(_)) => {
-                conn.fail(ctx, close_code::UNSUPPORTED_DATA, "expected a binary msgpack frame, got a text frame", false)
-            }
+            Ok(Message::Text(_)) => conn.fail(
+                ctx,
+                close_code::UNSUPPORTED_DATA,
+                "expected a binary msgpack frame, got a text frame",
+                false,
+            ),
             Ok(Message::Close(_)) => {
                 // tungstenite queued the close reply; flush it and finish.
                 let _ = conn.ws.flush();
@@ -338,10 +394,15 @@ fn handle_connection(mut stream: TcpStream, peer: SocketAddr, ctx: &Ctx, jobs: &
                 // the usual way a Python client goes away: process exit, no close frame
                 Step::Stop
             }
-            Err(tungstenite::Error::Protocol(e)) => {
-                conn.fail(ctx, close_code::PROTOCOL_ERROR, &format!("websocket protocol error: {e}"), false)
+            Err(tungstenite::Error::Protocol(e)) => conn.fail(
+                ctx,
+                close_code::PROTOCOL_ERROR,
+                &format!("websocket protocol error: {e}"),
+                false,
+            ),
+            Err(tungstenite::Error::ConnectionClosed | tungstenite::Error::AlreadyClosed) => {
+                Step::Stop
             }
-            Err(tungstenite::Error::ConnectionClosed | tungstenite::Error::AlreadyClosed) => Step::Stop,
             Err(e) => {
                 log::info!("{peer}: connection error: {e}");
                 Step::Stop
@@ -371,13 +432,27 @@ impl Conn {
             Err(e) => return self.fail(ctx, close_code::INVALID_PAYLOAD, &e.to_string(), false),
         };
         let (tx, rx) = mpsc::channel();
-        if jobs.send(Job { obs, enqueued: Instant::now(), reply: tx }).is_err() {
-            return self.fail(ctx, close_code::INTERNAL_ERROR, "inference worker is gone", false);
+        if jobs
+            .send(Job {
+                obs,
+                enqueued: Instant::now(),
+                reply: tx,
+            })
+            .is_err()
+        {
+            return self.fail(
+                ctx,
+                close_code::INTERNAL_ERROR,
+                "inference worker is gone",
+                false,
+            );
         }
         let result = loop {
             match rx.recv_timeout(Duration::from_secs(1)) {
                 Ok(r) => break r,
-                Err(RecvTimeoutError::Disconnected) => break Err(PolicyError::Internal("inference worker is gone".into())),
+                Err(RecvTimeoutError::Disconnected) => {
+                    break Err(PolicyError::Internal("inference worker is gone".into()))
+                }
                 Err(RecvTimeoutError::Timeout) => self.service_while_waiting(),
             }
         };
@@ -407,7 +482,11 @@ impl Conn {
         if self.peer_closed {
             return;
         }
-        let _ = self.ws.get_ref().inner.set_read_timeout(Some(Duration::from_millis(10)));
+        let _ = self
+            .ws
+            .get_ref()
+            .inner
+            .set_read_timeout(Some(Duration::from_millis(10)));
         match self.ws.read() {
             Ok(Message::Close(_)) => {
                 let _ = self.ws.flush();
@@ -443,7 +522,10 @@ impl Conn {
             }
             short.truncate(cut);
         }
-        let _ = self.ws.close(Some(CloseFrame { code: CloseCode::from(code), reason: short.into() }));
+        let _ = self.ws.close(Some(CloseFrame {
+            code: CloseCode::from(code),
+            reason: short.into(),
+        }));
         let deadline = Instant::now() + Duration::from_secs(1);
         if oversize {
             // The rest of the oversize frame is still arriving; discard it raw
@@ -453,7 +535,11 @@ impl Conn {
                 match self.ws.get_mut().inner.read(&mut sink) {
                     Ok(0) => break,
                     Ok(_) => {}
-                    Err(e) if matches!(e.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut) => {}
+                    Err(e)
+                        if matches!(
+                            e.kind(),
+                            io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                        ) => {}
                     Err(_) => break,
                 }
             }

@@ -5,7 +5,11 @@ use vla_server::codec::{decode, encode, DKind, DecodeError, Value};
 use vla_server::Observation;
 
 fn fixture(name: &str) -> Vec<u8> {
-    std::fs::read(format!("{}/tests/fixtures/{name}", env!("CARGO_MANIFEST_DIR"))).expect("fixture")
+    std::fs::read(format!(
+        "{}/tests/fixtures/{name}",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .expect("fixture")
 }
 
 #[test]
@@ -19,7 +23,10 @@ fn libero_observation_decodes_with_lerobot_names() {
     let wrist = obs.image("observation.wrist_image").unwrap();
     assert_eq!((wrist.height, wrist.width), (4, 5));
     let (pixel, channel) = (1, 2);
-    assert_eq!(wrist.data[pixel * 3 + channel], (channel * 20 + pixel) as f32 / 255.0);
+    assert_eq!(
+        wrist.data[pixel * 3 + channel],
+        (channel * 20 + pixel) as f32 / 255.0
+    );
     let state = obs.f32_vector("observation.state").unwrap();
     assert_eq!(state.len(), 8);
     assert_eq!(state[0], -1.0);
@@ -66,7 +73,10 @@ fn every_client_dtype_decodes() {
     assert!(matches!(v.get("np_bool"), Some(Value::NpScalar(s)) if *s.value == Value::Bool(true)));
     assert_eq!(v.get("np_str"), Some(&Value::Str("hi".into()))); // np.str_ packs as plain str
     let nested = v.get("nested").unwrap();
-    assert!(matches!(nested.get("a").and_then(|a| a.get("b")), Some(Value::NdArray(_))));
+    assert!(matches!(
+        nested.get("a").and_then(|a| a.get("b")),
+        Some(Value::NdArray(_))
+    ));
     assert_eq!(
         nested.get("list"),
         Some(&Value::Array(vec![
@@ -89,7 +99,11 @@ fn every_client_dtype_decodes() {
 
 #[test]
 fn reencoding_is_byte_identical_to_python() {
-    for name in ["obs_libero.msgpack", "dtypes.msgpack", "reply_openpi.msgpack"] {
+    for name in [
+        "obs_libero.msgpack",
+        "dtypes.msgpack",
+        "reply_openpi.msgpack",
+    ] {
         let bytes = fixture(name);
         let v = decode(&bytes).unwrap();
         assert_eq!(encode(&v).unwrap(), bytes, "{name}");

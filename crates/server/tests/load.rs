@@ -13,7 +13,10 @@ const REQUESTS: usize = 20;
 
 #[test]
 fn concurrent_clients_are_queued_and_get_their_own_replies() {
-    let policy = FakePolicy { delay: Duration::from_millis(2), ..small_policy() };
+    let policy = FakePolicy {
+        delay: Duration::from_millis(2),
+        ..small_policy()
+    };
     let srv = start(policy, |_| {});
     let addr = srv.addr;
     let threads: Vec<_> = (0..CLIENTS)
@@ -31,17 +34,26 @@ fn concurrent_clients_are_queued_and_get_their_own_replies() {
                     for step in 0..10 {
                         let got = acts[step * 7];
                         let want = id + 0.01 * step as f32;
-                        assert!((got - want).abs() < 1e-3, "client {c} request {r}: step {step} got {got}, want {want}");
+                        assert!(
+                            (got - want).abs() < 1e-3,
+                            "client {c} request {r}: step {step} got {got}, want {want}"
+                        );
                     }
                 }
                 lat
             })
         })
         .collect();
-    let mut lat: Vec<Duration> = threads.into_iter().flat_map(|t| t.join().expect("client thread")).collect();
+    let mut lat: Vec<Duration> = threads
+        .into_iter()
+        .flat_map(|t| t.join().expect("client thread"))
+        .collect();
     let stats = srv.stop();
     assert_eq!(lat.len(), CLIENTS * REQUESTS);
-    assert_eq!(stats.replies.load(std::sync::atomic::Ordering::Relaxed) as usize, CLIENTS * REQUESTS);
+    assert_eq!(
+        stats.replies.load(std::sync::atomic::Ordering::Relaxed) as usize,
+        CLIENTS * REQUESTS
+    );
     lat.sort();
     let pct = |p: f64| lat[((lat.len() - 1) as f64 * p).round() as usize].as_secs_f64() * 1e3;
     println!(

@@ -19,7 +19,11 @@ fn metadata_then_replies_with_openpi_keys() {
     assert_eq!(meta.get("action_dim"), Some(&Value::Int(7)));
     assert_eq!(meta.get("execution_horizon"), Some(&Value::Int(5)));
     let feats = meta.get("input_features").expect("input_features");
-    assert!(feats.get(IMAGE_KEY).is_some() && feats.get(STATE_KEY).is_some() && feats.get("prompt").is_some());
+    assert!(
+        feats.get(IMAGE_KEY).is_some()
+            && feats.get(STATE_KEY).is_some()
+            && feats.get("prompt").is_some()
+    );
 
     let st: Vec<f32> = (0..8).map(|i| i as f32 * 0.5).collect();
     let reply = infer(&mut ws, obs(8, 8, &st, "abc").encode());
@@ -32,18 +36,35 @@ fn metadata_then_replies_with_openpi_keys() {
     assert_eq!(reply.get("execution_horizon"), Some(&Value::Int(5)));
     let timing = reply.get("server_timing").expect("server_timing");
     assert!(matches!(timing.get("infer_ms"), Some(Value::Float(x)) if *x >= 0.0));
-    assert!(timing.get("prev_total_ms").is_none(), "openpi omits prev_total_ms on the first reply");
-    assert!(matches!(reply.get("policy_timing").and_then(|p| p.get("infer_ms")), Some(Value::Float(_))));
+    assert!(
+        timing.get("prev_total_ms").is_none(),
+        "openpi omits prev_total_ms on the first reply"
+    );
+    assert!(matches!(
+        reply.get("policy_timing").and_then(|p| p.get("infer_ms")),
+        Some(Value::Float(_))
+    ));
 
     // openpi-style names with '/' and a CHW float image work too
     let chw = Observation::new()
-        .with("observation/images/base", NdArray::from_f32(vec![3, 8, 8], &vec![0.5; 192]).unwrap())
-        .with("observation/state", NdArray::from_f32(vec![8], &st).unwrap());
+        .with(
+            "observation/images/base",
+            NdArray::from_f32(vec![3, 8, 8], &vec![0.5; 192]).unwrap(),
+        )
+        .with(
+            "observation/state",
+            NdArray::from_f32(vec![8], &st).unwrap(),
+        );
     let reply = infer(&mut ws, chw.encode());
     let (_, acts) = actions(&reply);
     let want = small_policy().expected_actions(&st, 0.5, 0);
     assert!((acts[0] - want[0]).abs() < 1e-6);
-    assert!(matches!(reply.get("server_timing").and_then(|t| t.get("prev_total_ms")), Some(Value::Float(_))));
+    assert!(matches!(
+        reply
+            .get("server_timing")
+            .and_then(|t| t.get("prev_total_ms")),
+        Some(Value::Float(_))
+    ));
     drop(ws);
     let stats = srv.stop();
     assert_eq!(stats.replies.load(std::sync::atomic::Ordering::Relaxed), 2);
@@ -123,7 +144,10 @@ fn bad_requests_get_a_reason_and_an_error_close_and_the_server_keeps_serving() {
         let (mut ws, _) = connect(srv.addr);
         ws.send(msg).unwrap_or_else(|e| panic!("{what}: send: {e}"));
         let (reason, code) = expect_error(&mut ws);
-        assert!(reason.contains(want_reason), "{what}: reason {reason:?} lacks {want_reason:?}");
+        assert!(
+            reason.contains(want_reason),
+            "{what}: reason {reason:?} lacks {want_reason:?}"
+        );
         assert_eq!(code, want_code, "{what}: close code ({reason})");
         // a new client is still served afterwards
         let (mut ok, _) = connect(srv.addr);
@@ -148,7 +172,10 @@ fn a_peer_dying_mid_frame_does_not_hurt_others() {
     let (shape, _) = actions(&infer(&mut other, obs(8, 8, &state(1.0), "").encode()));
     assert_eq!(shape, vec![10, 7]);
     let (mut fresh, _) = connect(srv.addr);
-    assert_eq!(actions(&infer(&mut fresh, obs(8, 8, &state(2.0), "").encode())).1[0], 2.0);
+    assert_eq!(
+        actions(&infer(&mut fresh, obs(8, 8, &state(2.0), "").encode())).1[0],
+        2.0
+    );
     srv.stop();
 }
 
@@ -171,7 +198,10 @@ fn healthz_answers_200_ok_on_the_same_port() {
     let other = http_get(srv.addr, "/");
     assert!(other.starts_with("HTTP/1.1 4"), "{other}");
     let (mut ws, _) = connect(srv.addr);
-    assert_eq!(actions(&infer(&mut ws, obs(8, 8, &state(3.0), "").encode())).0, vec![10, 7]);
+    assert_eq!(
+        actions(&infer(&mut ws, obs(8, 8, &state(3.0), "").encode())).0,
+        vec![10, 7]
+    );
     srv.stop();
 }
 
@@ -200,5 +230,9 @@ fn shutdown_closes_clients_with_going_away_and_returns() {
     assert_eq!(code, close_code::GOING_AWAY);
     drop(ws);
     srv.stop();
-    assert!(t.elapsed() < Duration::from_secs(5), "shutdown took {:?}", t.elapsed());
+    assert!(
+        t.elapsed() < Duration::from_secs(5),
+        "shutdown took {:?}",
+        t.elapsed()
+    );
 }

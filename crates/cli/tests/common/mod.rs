@@ -4,7 +4,11 @@
 /// A `.npy` file: `descr` such as `<f4`, `<f8`, `<i8`, the shape, and the raw little-endian body.
 pub fn npy(descr: &str, shape: &[usize], body: Vec<u8>) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
-    let tuple = if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
+    let tuple = if dims.len() == 1 {
+        format!("({},)", dims[0])
+    } else {
+        format!("({})", dims.join(", "))
+    };
     let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {tuple}, }}");
     while (10 + header.len() + 1) % 64 != 0 {
         header.push(' ');
@@ -19,5 +23,9 @@ pub fn npy(descr: &str, shape: &[usize], body: Vec<u8>) -> Vec<u8> {
 
 /// A little-endian f32 `.npy` file.
 pub fn npy_f32(shape: &[usize], data: &[f32]) -> Vec<u8> {
-    npy("<f4", shape, data.iter().flat_map(|v| v.to_le_bytes()).collect())
+    npy(
+        "<f4",
+        shape,
+        data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+    )
 }

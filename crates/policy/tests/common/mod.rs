@@ -7,19 +7,29 @@ use std::path::PathBuf;
 use safetensors::SafeTensors;
 
 pub fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures")
+        .join(name)
 }
 
 /// An f32 tensor of the reference file, with its shape.
 pub fn reference_f32(name: &str, key: &str) -> (Vec<usize>, Vec<f32>) {
-    let bytes = std::fs::read(fixture(name).join("reference.safetensors")).expect("fixture readable");
+    let bytes =
+        std::fs::read(fixture(name).join("reference.safetensors")).expect("fixture readable");
     let st = SafeTensors::deserialize(&bytes).expect("fixture is safetensors");
     let view = st.tensor(key).expect("fixture tensor present");
-    let values = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    let values = view
+        .data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
     (view.shape().to_vec(), values)
 }
 
 pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len(), "compared buffers differ in length");
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }

@@ -7,7 +7,9 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 use tungstenite::{Message, WebSocket};
 use vla_server::fake::{IMAGE_KEY, PROMPT_KEY, STATE_KEY};
-use vla_server::{FakePolicy, NdArray, Observation, ServeConfig, ServeStats, Server, ShutdownHandle, Value};
+use vla_server::{
+    FakePolicy, NdArray, Observation, ServeConfig, ServeStats, Server, ShutdownHandle, Value,
+};
 
 pub struct Running {
     pub addr: SocketAddr,
@@ -18,7 +20,11 @@ pub struct Running {
 impl Running {
     pub fn stop(mut self) -> ServeStats {
         self.shutdown.trigger();
-        self.thread.take().expect("running").join().expect("server thread panicked")
+        self.thread
+            .take()
+            .expect("running")
+            .join()
+            .expect("server thread panicked")
     }
 }
 
@@ -29,7 +35,14 @@ impl Drop for Running {
 }
 
 pub fn small_policy() -> FakePolicy {
-    FakePolicy { image_size: (8, 8), state_dim: 8, chunk_size: 10, action_dim: 7, execution_horizon: 5, ..Default::default() }
+    FakePolicy {
+        image_size: (8, 8),
+        state_dim: 8,
+        chunk_size: 10,
+        action_dim: 7,
+        execution_horizon: 5,
+        ..Default::default()
+    }
 }
 
 pub fn start(policy: FakePolicy, tweak: impl FnOnce(&mut ServeConfig)) -> Running {
@@ -40,7 +53,11 @@ pub fn start(policy: FakePolicy, tweak: impl FnOnce(&mut ServeConfig)) -> Runnin
     let shutdown = ShutdownHandle::new();
     let sd = shutdown.clone();
     let thread = std::thread::spawn(move || server.run(policy, &sd).expect("serve"));
-    Running { addr, shutdown, thread: Some(thread) }
+    Running {
+        addr,
+        shutdown,
+        thread: Some(thread),
+    }
 }
 
 pub type Client = WebSocket<TcpStream>;
@@ -48,7 +65,9 @@ pub type Client = WebSocket<TcpStream>;
 /// Connect and return the client plus the decoded metadata frame.
 pub fn connect(addr: SocketAddr) -> (Client, Value) {
     let stream = TcpStream::connect(addr).expect("tcp connect");
-    stream.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    stream
+        .set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
     let (mut ws, _) = tungstenite::client(format!("ws://{addr}/"), stream).expect("ws handshake");
     let meta = match ws.read().expect("metadata frame") {
         Message::Binary(b) => vla_server::codec::decode(&b).expect("metadata decodes"),
@@ -59,8 +78,14 @@ pub fn connect(addr: SocketAddr) -> (Client, Value) {
 
 pub fn obs(h: usize, w: usize, state: &[f32], prompt: &str) -> Observation {
     Observation::new()
-        .with(IMAGE_KEY, NdArray::from_u8(vec![h, w, 3], vec![0u8; h * w * 3]).unwrap())
-        .with(STATE_KEY, NdArray::from_f32(vec![state.len()], state).unwrap())
+        .with(
+            IMAGE_KEY,
+            NdArray::from_u8(vec![h, w, 3], vec![0u8; h * w * 3]).unwrap(),
+        )
+        .with(
+            STATE_KEY,
+            NdArray::from_f32(vec![state.len()], state).unwrap(),
+        )
         .with(PROMPT_KEY, prompt)
 }
 
