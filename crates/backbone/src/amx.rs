@@ -6,8 +6,9 @@
 //!
 //! Layout, chosen so that the output needs no transposition and the checkpoint's weights are
 //! read in place:
-//! * A tiles are activations: x rounded to bf16 once per call, rows padded to a multiple of
-//!   32 columns with zeros (so the last K-step reads zeros, not the next row);
+//! * A tiles are activations: x rounded to bf16 once per call and laid out tile after tile
+//!   (each tile load reads 1 KiB in a row rather than 16 lines a row-stride apart), zero
+//!   past the last row and column;
 //! * B tiles are weights in AMX's pair-interleaved ("VNNI") order. The checkpoint stores w as
 //!   (n × k), so a B tile is a 16 × 16 transpose of 32-bit bf16 pairs; each panel of 32 weight
 //!   rows × [`KC`] columns is repacked into a small per-thread buffer and then reused by
@@ -29,7 +30,7 @@ const TILE: usize = 16;
 /// bf16 values of K that one tile row holds (64 bytes).
 const TILE_K: usize = 32;
 /// K per chunk: an M × KC slice of the activations stays in L2 while weight panels pass it.
-const KC: usize = 512;
+const KC: usize = 2048;
 
 /// Whether this CPU and kernel let the process use AMX bf16 tiles. Asks Linux for the tile
 /// state the first time; `VLA_NO_AMX` in the environment turns AMX off (for comparisons).
@@ -132,18 +133,23 @@ struct SendPtr(*mut f32);
 unsafe impl Send for SendPtr {}
 unsafe impl Sync for SendPtr {}
 
-/// x rounded to bf16 (nearest even), each row zero-padded from k to kp columns.
+/// x rounded to bf16 (nearest even) and laid out tile by tile, so that every A-tile load
+/// reads 1 KiB of consecutive memory: `xa[tile][step][row][col] = x[16·tile + row][32·step + col]`,
+/// zero past m and k.
 fn activations_bf16(x: &[f32], m: usize, k: usize, kp: usize) -> Vec<bf16> {
-    let mut xb = vec![bf16::ZERO; m * kp];
-    xb.par_chunks_mut(kp)
-        .zip(x.par_chunks(k))
-        .take(m)
-        .for_each(|(row, src)| {
-            for (o, &v) in row.iter_mut().zip(src) {
-                *o = bf16::from_f32(v);
+    let mut xa = vec![bf16::ZERO; m.div_ceil(TILE) * TILE * kp];
+    xa.par_chunks_mut(TILE * kp).enumerate().for_each(|(tile, dst)| {
+        for row in 0..TILE.min(m - tile * TILE) {
+            let src = &x[(tile * TILE + row) * k..][..k];
+            for (step, part) in src.chunks(TILE_K).enumerate() {
+                let out = &mut dst[(step * TILE + row) * TILE_K..][..part.len()];
+                for (o, &v) in out.iter_mut().zip(part) {
+                    *o = bf16::from_f32(v);
+                }
             }
-        });
-    xb
+        }
+    });
+    xa
 }
 
 /// Output columns n0..n1 (a multiple of 16) of every row, on this thread's tiles.
@@ -173,9 +179,10 @@ unsafe fn column_tiles(
             let two = j + TILE < n1;
             pack_panel(w, k, k0, steps, j, if two { 2 } else { 1 }, &mut panel);
             let b = panel.as_ptr() as *const u8;
-            let a = |i: usize| x.add((i * kp + k0) * 2);
+            // Activation row i (a multiple of 16) at this chunk's first K-step.
+            let a = |i: usize| x.add((i * kp + k0 * TILE) * 2);
             let c = |i: usize| y.add(i * n + j);
-            let ld = (kp * 2, n * 4);
+            let ld = (TILE_K * 2, n * 4);
             let mut i = 0;
             while i + 2 * TILE <= full_rows {
                 if two {
@@ -334,7 +341,7 @@ unsafe fn tiles<const MT: usize, const NT: usize>(
     }
     for step in 0..steps {
         let bs = b.add(step * 2 * TILE * 64);
-        let off = step * TILE_K * 2;
+        let off = step * TILE * TILE_K * 2;
         asm!("tileloadd tmm4, [{p} + {s} * 1]", p = in(reg) a0.add(off), s = in(reg) lda, options(nostack, readonly));
         asm!("tileloadd tmm6, [{p} + {s} * 1]", p = in(reg) bs, s = in(reg) 64usize, options(nostack, readonly));
         asm!("tdpbf16ps tmm0, tmm4, tmm6", options(nostack, nomem));
