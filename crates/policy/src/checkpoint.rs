@@ -8,6 +8,7 @@ use std::sync::{Arc, Mutex};
 
 use candle_core::{DType, Device, Shape, Tensor};
 use candle_nn::var_builder::{SimpleBackend, VarBuilder};
+use rayon::prelude::*;
 use memmap2::Mmap;
 use safetensors::{Dtype, SafeTensors};
 
@@ -172,8 +173,7 @@ impl Checkpoint {
             });
         }
         let bytes = &file.mmap[entry.range.clone()];
-        let tensor = Tensor::from_raw_buffer(bytes, source_dtype, &entry.shape, device)
-            .and_then(|t| t.to_dtype(dtype))
+        let tensor = tensor_from_bytes(bytes, source_dtype, dtype, &entry.shape, device)
             .map_err(|e| CheckpointError::NotSafetensors {
                 path: file.path.clone(),
                 reason: format!("tensor `{full}`: {e}"),
@@ -191,6 +191,51 @@ impl Checkpoint {
         };
         Ok(tensor)
     }
+}
+
+/// The tensor stored as `bytes` (little-endian `source` elements), as `target` on `device`.
+///
+/// On the CPU the copy out of the mapping, and the bf16 → f32 widening the f32 mode needs,
+/// run on every core straight into the tensor's buffer (candle's `from_raw_buffer` +
+/// `to_dtype` makes an extra copy and converts on one thread: most of an f32 load).
+fn tensor_from_bytes(bytes: &[u8], source: DType, target: DType, shape: &[usize], device: &Device) -> candle_core::Result<Tensor> {
+    if device.is_cpu() {
+        match (source, target) {
+            (DType::BF16, DType::F32) => {
+                let values = convert(bytes, |b: [u8; 2]| f32::from_bits((u16::from_le_bytes(b) as u32) << 16));
+                return Tensor::from_vec(values, shape, device);
+            }
+            (DType::BF16, DType::BF16) => {
+                let values = convert(bytes, |b: [u8; 2]| half::bf16::from_bits(u16::from_le_bytes(b)));
+                return Tensor::from_vec(values, shape, device);
+            }
+            (DType::F32, DType::F32) => {
+                let values = convert(bytes, f32::from_le_bytes);
+                return Tensor::from_vec(values, shape, device);
+            }
+            _ => {}
+        }
+    }
+    Tensor::from_raw_buffer(bytes, source, shape, device)?.to_dtype(target)
+}
+
+/// Decodes consecutive `N`-byte elements of `bytes` in parallel chunks.
+fn convert<T: Send, const N: usize>(bytes: &[u8], decode: impl Fn([u8; N]) -> T + Sync) -> Vec<T> {
+    const CHUNK: usize = 1 << 16;
+    let len = bytes.len() / N;
+    let mut out: Vec<T> = Vec::with_capacity(len);
+    out.spare_capacity_mut()[..len]
+        .par_chunks_mut(CHUNK)
+        .zip(bytes.par_chunks(CHUNK * N))
+        .for_each(|(dst, src)| {
+            for (d, s) in dst.iter_mut().zip(src.chunks_exact(N)) {
+                d.write(decode(s.try_into().expect("chunks_exact yields N bytes")));
+            }
+        });
+    // SAFETY: the loop above wrote every one of the first `len` elements (the chunks of dst and
+    // src pair up one to one: CHUNK elements ↔ CHUNK·N bytes).
+    unsafe { out.set_len(len) };
+    out
 }
 
 fn map_file(path: &Path) -> Result<MappedFile, CheckpointError> {
