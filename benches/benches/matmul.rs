@@ -1,4 +1,5 @@
-//! The linear layers' GEMM at π0.5's shapes: our AVX-512 f32 kernel, our AVX512-BF16 and AMX
+//! The linear layers' GEMM at π0.5's shapes: our AVX-512 f32 kernel, the `gemm` crate's packed
+//! f32 kernel called directly, our AVX512-BF16 and AMX
 //! bf16 kernels and candle's matmul (the previous path), same inputs, one process.
 //!
 //!     CARGO_TARGET_DIR=/work/targets/perf cargo bench -p vla-benches --bench matmul
@@ -68,6 +69,14 @@ fn main() {
             matmul::matmul_f32(&x, &w, None, &mut y, m, n, k)
         });
         report(&format!("{label} ours f32"), &s, &rate(&s));
+        let s = time_ms(1, n_runs, || {
+            matmul::matmul_f32_packed(&x, &w, None, &mut y, m, n, k)
+        });
+        report(
+            &format!("{label} ours f32 packed (gemm crate)"),
+            &s,
+            &rate(&s),
+        );
         let vector = Backend::detect_bf16_vector();
         let s = time_ms(1, n_runs, || {
             matmul::matmul_bf16_with(vector, &x, &wb, None, &mut y, m, n, k)

@@ -138,17 +138,19 @@ unsafe impl Sync for SendPtr {}
 /// zero past m and k.
 fn activations_bf16(x: &[f32], m: usize, k: usize, kp: usize) -> Vec<bf16> {
     let mut xa = vec![bf16::ZERO; m.div_ceil(TILE) * TILE * kp];
-    xa.par_chunks_mut(TILE * kp).enumerate().for_each(|(tile, dst)| {
-        for row in 0..TILE.min(m - tile * TILE) {
-            let src = &x[(tile * TILE + row) * k..][..k];
-            for (step, part) in src.chunks(TILE_K).enumerate() {
-                let out = &mut dst[(step * TILE + row) * TILE_K..][..part.len()];
-                for (o, &v) in out.iter_mut().zip(part) {
-                    *o = bf16::from_f32(v);
+    xa.par_chunks_mut(TILE * kp)
+        .enumerate()
+        .for_each(|(tile, dst)| {
+            for row in 0..TILE.min(m - tile * TILE) {
+                let src = &x[(tile * TILE + row) * k..][..k];
+                for (step, part) in src.chunks(TILE_K).enumerate() {
+                    let out = &mut dst[(step * TILE + row) * TILE_K..][..part.len()];
+                    for (o, &v) in out.iter_mut().zip(part) {
+                        *o = bf16::from_f32(v);
+                    }
                 }
             }
-        }
-    });
+        });
     xa
 }
 

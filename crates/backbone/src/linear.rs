@@ -4,13 +4,13 @@ use half::bf16;
 
 use crate::matmul;
 
-/// From this many rows on, f32 layers use candle's (packed, AVX-512) GEMM instead of ours.
+/// From this many rows on, f32 layers use the `gemm` crate's packed kernels instead of ours.
 const F32_PACKED_MIN_ROWS: usize = 64;
 
 /// `y = x·Wᵀ + b` over the last dimension, for inputs of any rank.
 ///
 /// The input is folded to two dimensions so that one GEMM covers every token of every batch
-/// row. On the CPU, f32 and bf16 weights go through the hand-written kernels of
+/// row. On the CPU, f32 and bf16 weights go through the kernels of
 /// [`crate::matmul`], reading the weight in its stored (out × in) layout with no copy or
 /// conversion; bf16 weights multiply activations rounded to bf16 with f32 accumulation.
 /// Other devices and dtypes use candle's matmul.
@@ -65,11 +65,6 @@ impl Linear {
         {
             return Ok(None);
         }
-        // f32 with many rows (the prefix, the vision tower): candle's packed GEMM (the `gemm`
-        // crate with its AVX-512 kernels enabled) is faster than the dot-product kernel.
-        if self.weight.dtype() == DType::F32 && rows >= F32_PACKED_MIN_ROWS {
-            return Ok(None);
-        }
         let (w_storage, w_layout) = self.weight.storage_and_layout();
         let Some((w_start, w_end)) = w_layout.contiguous_offsets() else {
             return Ok(None);
@@ -89,6 +84,10 @@ impl Linear {
         let mut y = vec![0.0f32; rows * n];
         let bias = self.bias_f32.as_deref();
         match w_cpu {
+            // Many rows (the prefix, the vision tower): the packed GEMM beats the dot products.
+            CpuStorage::F32(w) if rows >= F32_PACKED_MIN_ROWS => {
+                matmul::matmul_f32_packed(x, &w[w_start..w_end], bias, &mut y, rows, n, in_dim)
+            }
             CpuStorage::F32(w) => {
                 matmul::matmul_f32(x, &w[w_start..w_end], bias, &mut y, rows, n, in_dim)
             }

@@ -145,6 +145,53 @@ pub fn matmul_f32_with(
     add_bias(y, bias, n);
 }
 
+/// `y (m × n) = x (m × k) · wᵀ (+ bias)` through the `gemm` crate's packed kernels — the
+/// ones candle's matmul uses, called directly so that every CPU linear layer goes through
+/// this module. For many rows they beat the dot-product kernel (`cargo bench -p vla-benches
+/// --bench matmul` compares the two and candle's matmul in one run).
+pub fn matmul_f32_packed(
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    y: &mut [f32],
+    m: usize,
+    n: usize,
+    k: usize,
+) {
+    check(x.len(), w.len(), bias.map(<[f32]>::len), y.len(), m, n, k);
+    if m == 0 || n == 0 {
+        return;
+    }
+    // y is m × n row-major (column stride 1, row stride n), x is m × k row-major, and wᵀ is
+    // k × n with element (p, j) at w[j·k + p] (column stride k, row stride 1). With
+    // `read_dst` false, y is overwritten: y = 1 · x·wᵀ.
+    // SAFETY: the strides describe exactly the buffers whose lengths `check` verified.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            y.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            x.as_ptr(),
+            1,
+            k as isize,
+            w.as_ptr(),
+            k as isize,
+            1,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::Rayon(threads()),
+        );
+    }
+    add_bias(y, bias, n);
+}
+
 /// Splits y's columns (weight rows) into L2-sized blocks of `weight_bytes`-wide elements and
 /// runs `block(y_ptr, n0, n1)` for each on rayon's pool.
 fn for_each_column_block(
@@ -654,6 +701,10 @@ mod tests {
                     "{backend:?} f32 ({m}, {n}, {k}): scaled error {err}"
                 );
             }
+            let mut y = vec![f32::NAN; m * n];
+            matmul_f32_packed(&x, &w, Some(&bias), &mut y, m, n, k);
+            let err = max_err(&y, &want, k);
+            assert!(err < 1e-6, "packed f32 ({m}, {n}, {k}): scaled error {err}");
         }
     }
 

@@ -27,3 +27,22 @@ pub fn retain_freed_buffers() -> bool {
         false
     }
 }
+
+/// Asks Linux to back `len` bytes at `ptr` with transparent huge pages where the system
+/// allows it on request (`madvise` mode): a model's weights then take 512× fewer page faults
+/// to fill and far fewer TLB entries to stream. A hint only: failure changes nothing.
+pub fn advise_huge_pages(ptr: *const u8, len: usize) {
+    #[cfg(target_os = "linux")]
+    {
+        const HUGE: usize = 2 << 20;
+        let start = (ptr as usize).div_ceil(HUGE) * HUGE;
+        let end = (ptr as usize + len) / HUGE * HUGE;
+        if end > start {
+            // SAFETY: MADV_HUGEPAGE changes how the kernel backs these (whole, owned-by-the-
+            // caller) pages, never their contents.
+            unsafe { libc::madvise(start as *mut libc::c_void, end - start, libc::MADV_HUGEPAGE) };
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = (ptr, len);
+}

@@ -52,10 +52,23 @@ struct ModulationCache {
 const CACHED_MODULATIONS: usize = 64;
 
 impl ModulationCache {
-    fn get_or_compute(&mut self, cond: &Tensor, compute: impl FnOnce() -> Result<Tensor>) -> Result<Tensor> {
+    fn get_or_compute(
+        &mut self,
+        cond: &Tensor,
+        compute: impl FnOnce() -> Result<Tensor>,
+    ) -> Result<Tensor> {
         let dims = cond.dims().to_vec();
-        let bits: Vec<u32> = cond.flatten_all()?.to_vec1::<f32>()?.iter().map(|v| v.to_bits()).collect();
-        if let Some((_, _, modulation)) = self.entries.iter().find(|(d, b, _)| *d == dims && *b == bits) {
+        let bits: Vec<u32> = cond
+            .flatten_all()?
+            .to_vec1::<f32>()?
+            .iter()
+            .map(|v| v.to_bits())
+            .collect();
+        if let Some((_, _, modulation)) = self
+            .entries
+            .iter()
+            .find(|(d, b, _)| *d == dims && *b == bits)
+        {
             return Ok(modulation.clone());
         }
         let modulation = compute()?;
@@ -71,7 +84,12 @@ impl AdaRmsNorm {
     pub fn load(dim: usize, cond_dim: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
         let dense = Linear::load(cond_dim, 3 * dim, vb.pp("dense"))?;
         let ones = Tensor::ones(dim, DType::F32, vb.device())?;
-        Ok(Self { dense, ones, eps, modulations: Arc::default() })
+        Ok(Self {
+            dense,
+            ones,
+            eps,
+            modulations: Arc::default(),
+        })
     }
 
     /// `dense(cond)`, from the cache when this exact f32 CPU `cond` was seen before.
@@ -80,7 +98,10 @@ impl AdaRmsNorm {
             return self.dense.forward(cond);
         }
         // A poisoned lock only means another thread panicked mid-insert; the entries are whole.
-        let mut cache = self.modulations.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        let mut cache = self
+            .modulations
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
         cache.get_or_compute(cond, || self.dense.forward(cond))
     }
 
@@ -153,27 +174,53 @@ mod tests {
     fn ada_norm() -> AdaRmsNorm {
         let dev = Device::Cpu;
         let (dim, cond_dim) = (4, 3);
-        let w: Vec<f32> = (0..3 * dim * cond_dim).map(|i| (i as f32 * 0.37).sin()).collect();
+        let w: Vec<f32> = (0..3 * dim * cond_dim)
+            .map(|i| (i as f32 * 0.37).sin())
+            .collect();
         let b: Vec<f32> = (0..3 * dim).map(|i| (i as f32 * 0.11).cos()).collect();
         let tensors = HashMap::from([
-            ("dense.weight".to_string(), Tensor::from_vec(w, (3 * dim, cond_dim), &dev).unwrap()),
-            ("dense.bias".to_string(), Tensor::from_vec(b, 3 * dim, &dev).unwrap()),
+            (
+                "dense.weight".to_string(),
+                Tensor::from_vec(w, (3 * dim, cond_dim), &dev).unwrap(),
+            ),
+            (
+                "dense.bias".to_string(),
+                Tensor::from_vec(b, 3 * dim, &dev).unwrap(),
+            ),
         ]);
-        AdaRmsNorm::load(dim, cond_dim, 1e-6, VarBuilder::from_tensors(tensors, DType::F32, &dev)).unwrap()
+        AdaRmsNorm::load(
+            dim,
+            cond_dim,
+            1e-6,
+            VarBuilder::from_tensors(tensors, DType::F32, &dev),
+        )
+        .unwrap()
     }
 
     fn run(norm: &AdaRmsNorm, cond: &[f32]) -> (Vec<f32>, Vec<f32>) {
         let dev = Device::Cpu;
-        let x = Tensor::from_vec((0..8).map(|i| i as f32 - 3.5).collect::<Vec<_>>(), (1, 2, 4), &dev).unwrap();
+        let x = Tensor::from_vec(
+            (0..8).map(|i| i as f32 - 3.5).collect::<Vec<_>>(),
+            (1, 2, 4),
+            &dev,
+        )
+        .unwrap();
         let cond = Tensor::from_vec(cond.to_vec(), (1, 3), &dev).unwrap();
         let (out, gate) = norm.forward(&x, &cond).unwrap();
-        (out.flatten_all().unwrap().to_vec1().unwrap(), gate.flatten_all().unwrap().to_vec1().unwrap())
+        (
+            out.flatten_all().unwrap().to_vec1().unwrap(),
+            gate.flatten_all().unwrap().to_vec1().unwrap(),
+        )
     }
 
     #[test]
     fn cached_modulations_equal_fresh_ones_and_follow_the_condition() {
         let cached = ada_norm();
-        let conds = [[0.1f32, -0.2, 0.3], [0.5, 0.5, -1.0], [0.1, -0.2, 0.300_000_1]];
+        let conds = [
+            [0.1f32, -0.2, 0.3],
+            [0.5, 0.5, -1.0],
+            [0.1, -0.2, 0.300_000_1],
+        ];
         // Interleaved, repeated: every answer must be what a norm with an empty cache gives.
         for round in 0..3 {
             for cond in &conds {
@@ -182,7 +229,10 @@ mod tests {
             }
         }
         assert_ne!(run(&cached, &conds[0]), run(&cached, &conds[1]));
-        assert_eq!(cached.modulations.lock().unwrap().entries.len(), conds.len());
+        assert_eq!(
+            cached.modulations.lock().unwrap().entries.len(),
+            conds.len()
+        );
     }
 
     #[test]
@@ -191,7 +241,10 @@ mod tests {
         for i in 0..CACHED_MODULATIONS + 10 {
             run(&norm, &[i as f32, 0.0, 1.0]);
         }
-        assert_eq!(norm.modulations.lock().unwrap().entries.len(), CACHED_MODULATIONS);
+        assert_eq!(
+            norm.modulations.lock().unwrap().entries.len(),
+            CACHED_MODULATIONS
+        );
         // The newest entries are the ones kept, and still correct.
         let last = [(CACHED_MODULATIONS + 9) as f32, 0.0, 1.0];
         assert_eq!(run(&norm, &last), run(&ada_norm(), &last));

@@ -8,8 +8,8 @@ use std::sync::{Arc, Mutex};
 
 use candle_core::{DType, Device, Shape, Tensor};
 use candle_nn::var_builder::{SimpleBackend, VarBuilder};
-use rayon::prelude::*;
 use memmap2::Mmap;
+use rayon::prelude::*;
 use safetensors::{Dtype, SafeTensors};
 
 use crate::config::ModelConfig;
@@ -173,10 +173,12 @@ impl Checkpoint {
             });
         }
         let bytes = &file.mmap[entry.range.clone()];
-        let tensor = tensor_from_bytes(bytes, source_dtype, dtype, &entry.shape, device)
-            .map_err(|e| CheckpointError::NotSafetensors {
-                path: file.path.clone(),
-                reason: format!("tensor `{full}`: {e}"),
+        let tensor =
+            tensor_from_bytes(bytes, source_dtype, dtype, &entry.shape, device).map_err(|e| {
+                CheckpointError::NotSafetensors {
+                    path: file.path.clone(),
+                    reason: format!("tensor `{full}`: {e}"),
+                }
             })?;
         // The tensor owns a copy now: drop the range's pages from this mapping so the copy and
         // the mapped file are not both resident (a later read of the range refaults them).
@@ -198,15 +200,25 @@ impl Checkpoint {
 /// On the CPU the copy out of the mapping, and the bf16 → f32 widening the f32 mode needs,
 /// run on every core straight into the tensor's buffer (candle's `from_raw_buffer` +
 /// `to_dtype` makes an extra copy and converts on one thread: most of an f32 load).
-fn tensor_from_bytes(bytes: &[u8], source: DType, target: DType, shape: &[usize], device: &Device) -> candle_core::Result<Tensor> {
+fn tensor_from_bytes(
+    bytes: &[u8],
+    source: DType,
+    target: DType,
+    shape: &[usize],
+    device: &Device,
+) -> candle_core::Result<Tensor> {
     if device.is_cpu() {
         match (source, target) {
             (DType::BF16, DType::F32) => {
-                let values = convert(bytes, |b: [u8; 2]| f32::from_bits((u16::from_le_bytes(b) as u32) << 16));
+                let values = convert(bytes, |b: [u8; 2]| {
+                    f32::from_bits((u16::from_le_bytes(b) as u32) << 16)
+                });
                 return Tensor::from_vec(values, shape, device);
             }
             (DType::BF16, DType::BF16) => {
-                let values = convert(bytes, |b: [u8; 2]| half::bf16::from_bits(u16::from_le_bytes(b)));
+                let values = convert(bytes, |b: [u8; 2]| {
+                    half::bf16::from_bits(u16::from_le_bytes(b))
+                });
                 return Tensor::from_vec(values, shape, device);
             }
             (DType::F32, DType::F32) => {
@@ -224,6 +236,10 @@ fn convert<T: Send, const N: usize>(bytes: &[u8], decode: impl Fn([u8; N]) -> T 
     const CHUNK: usize = 1 << 16;
     let len = bytes.len() / N;
     let mut out: Vec<T> = Vec::with_capacity(len);
+    vla_backbone::memory::advise_huge_pages(
+        out.as_ptr() as *const u8,
+        len * std::mem::size_of::<T>(),
+    );
     out.spare_capacity_mut()[..len]
         .par_chunks_mut(CHUNK)
         .zip(bytes.par_chunks(CHUNK * N))
