@@ -44,8 +44,7 @@ impl Backend {
     /// The bf16 kernel: AMX tiles when the CPU and OS allow them, else AVX-512F +
     /// AVX512-BF16 (`vdpbf16ps`) when the CPU has both.
     pub fn detect_bf16() -> Self {
-        #[cfg(target_arch = "x86_64")]
-        if crate::amx::available() {
+        if amx_available() {
             return Backend::Amx;
         }
         Self::detect_bf16_vector()
@@ -244,6 +243,11 @@ pub fn matmul_bf16_with(
     k: usize,
 ) {
     check(x.len(), w.len(), bias.map(<[f32]>::len), y.len(), m, n, k);
+    // Asked for tiles the machine does not lend: the vector kernel computes the same sums.
+    let backend = match backend {
+        Backend::Amx if !amx_available() => Backend::detect_bf16_vector(),
+        backend => backend,
+    };
     #[cfg(target_arch = "x86_64")]
     if backend == Backend::Amx {
         amx_with_leftover_columns(x, w, y, m, n, k);
@@ -262,6 +266,13 @@ pub fn matmul_bf16_with(
         }
     });
     add_bias(y, bias, n);
+}
+
+fn amx_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return crate::amx::available();
+    #[cfg(not(target_arch = "x86_64"))]
+    return false;
 }
 
 /// AMX computes whole 16-column tiles; the last n % 16 columns (weight rows, contiguous at the
