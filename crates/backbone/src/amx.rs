@@ -85,8 +85,9 @@ struct TileConfig {
 }
 
 impl TileConfig {
-    /// C (tmm0–3) and A (tmm4–5) tiles of `rows` activation rows; B (tmm6–7) full.
-    fn for_rows(rows: usize) -> Self {
+    /// Two activation tiles of `rows0` and `rows1` rows: C tmm0–1 and A tmm4 hold the first,
+    /// C tmm2–3 and A tmm5 the second (0 rows: unused); B (tmm6–7) is always full.
+    fn for_rows(rows0: usize, rows1: usize) -> Self {
         let mut config = Self {
             palette: 1,
             start_row: 0,
@@ -94,9 +95,14 @@ impl TileConfig {
             bytes_per_row: [0; 16],
             rows: [0; 16],
         };
-        for tile in 0..8 {
-            config.bytes_per_row[tile] = 64;
-            config.rows[tile] = if tile < 6 { rows as u8 } else { TILE as u8 };
+        for (tile, rows) in [rows0, rows0, rows1, rows1, rows0, rows1, TILE, TILE]
+            .into_iter()
+            .enumerate()
+        {
+            if rows > 0 {
+                config.bytes_per_row[tile] = 64;
+                config.rows[tile] = rows as u8;
+            }
         }
         config
     }
@@ -112,7 +118,7 @@ impl TileConfig {
 pub fn matmul_bf16(x: &[f32], w: &[bf16], y: &mut [f32], m: usize, n: usize, k: usize) {
     assert!(available(), "AMX bf16 is not available on this machine");
     let kp = k.div_ceil(TILE_K) * TILE_K;
-    let xb = activations_bf16(x, m, k, kp);
+    let xa = activations_bf16(x, m, k, kp);
     let panels = n / TILE;
     // Tasks of whole 32-column panels; enough of them to balance the threads.
     let tasks = (2 * rayon::current_num_threads()).max(1);
@@ -126,7 +132,7 @@ pub fn matmul_bf16(x: &[f32], w: &[bf16], y: &mut [f32], m: usize, n: usize, k: 
             let t1 = (t0 + per_task).min(panels);
             // SAFETY: AMX is available (asserted above); the task writes only y's columns
             // t0·16..t1·16, and every pointer stays inside x, w and y as sized by m, n, k.
-            unsafe { column_tiles(&xb, w, out.0, m, n, k, kp, t0 * TILE, t1 * TILE) };
+            unsafe { column_tiles(&xa, w, out.0, m, n, k, kp, t0 * TILE, t1 * TILE) };
         });
 }
 
@@ -160,7 +166,7 @@ fn activations_bf16(x: &[f32], m: usize, k: usize, kp: usize) -> Vec<bf16> {
 #[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx512f,avx512bw")]
 unsafe fn column_tiles(
-    xb: &[bf16],
+    xa: &[bf16],
     w: &[bf16],
     y: *mut f32,
     m: usize,
@@ -170,11 +176,15 @@ unsafe fn column_tiles(
     n0: usize,
     n1: usize,
 ) {
-    let full_rows = m / TILE * TILE;
-    let main = TileConfig::for_rows(TILE);
-    let tail = TileConfig::for_rows(m - full_rows);
+    // Pairs of full 16-row tiles, then whatever is left (1–31 rows) as one last pair or
+    // single with its own row counts — so 50 rows are two pairs, not a pair, a single and a
+    // 2-row tail.
+    let pairs_end = m / (2 * TILE) * (2 * TILE);
+    let left = m - pairs_end;
+    let main = TileConfig::for_rows(TILE, TILE);
+    let last = TileConfig::for_rows(left.min(TILE), left.saturating_sub(TILE));
     let mut panel = vec![0u32; KC / TILE_K * 2 * TILE * TILE];
-    let x = xb.as_ptr() as *const u8;
+    let x = xa.as_ptr() as *const u8;
     main.load();
     for k0 in (0..k).step_by(KC) {
         let steps = (k - k0).min(KC).div_ceil(TILE_K);
@@ -187,8 +197,7 @@ unsafe fn column_tiles(
             let a = |i: usize| x.add((i * kp + k0 * TILE) * 2);
             let c = |i: usize| y.add(i * n + j);
             let ld = (TILE_K * 2, n * 4);
-            let mut i = 0;
-            while i + 2 * TILE <= full_rows {
+            let pair = |i: usize| {
                 if two {
                     tiles::<2, 2>(
                         a(i),
@@ -199,7 +208,7 @@ unsafe fn column_tiles(
                         steps,
                         ld,
                         accumulate,
-                    );
+                    )
                 } else {
                     tiles::<2, 1>(
                         a(i),
@@ -210,24 +219,38 @@ unsafe fn column_tiles(
                         steps,
                         ld,
                         accumulate,
+                    )
+                }
+            };
+            for i in (0..pairs_end).step_by(2 * TILE) {
+                pair(i);
+            }
+            if left > 0 {
+                last.load();
+                if left > TILE {
+                    pair(pairs_end);
+                } else if two {
+                    tiles::<1, 2>(
+                        a(pairs_end),
+                        a(pairs_end),
+                        b,
+                        c(pairs_end),
+                        c(pairs_end),
+                        steps,
+                        ld,
+                        accumulate,
                     );
-                }
-                i += 2 * TILE;
-            }
-            if i < full_rows {
-                if two {
-                    tiles::<1, 2>(a(i), a(i), b, c(i), c(i), steps, ld, accumulate);
                 } else {
-                    tiles::<1, 1>(a(i), a(i), b, c(i), c(i), steps, ld, accumulate);
-                }
-                i += TILE;
-            }
-            if i < m {
-                tail.load();
-                if two {
-                    tiles::<1, 2>(a(i), a(i), b, c(i), c(i), steps, ld, accumulate);
-                } else {
-                    tiles::<1, 1>(a(i), a(i), b, c(i), c(i), steps, ld, accumulate);
+                    tiles::<1, 1>(
+                        a(pairs_end),
+                        a(pairs_end),
+                        b,
+                        c(pairs_end),
+                        c(pairs_end),
+                        steps,
+                        ld,
+                        accumulate,
+                    );
                 }
                 main.load();
             }
@@ -335,13 +358,17 @@ unsafe fn tiles<const MT: usize, const NT: usize>(
             }
         }
     } else {
-        asm!(
-            "tilezero tmm0",
-            "tilezero tmm1",
-            "tilezero tmm2",
-            "tilezero tmm3",
-            options(nostack, nomem)
-        );
+        asm!("tilezero tmm0", options(nostack, nomem));
+        // Only configured tiles may be touched: a single activation tile leaves tmm2–3 unset.
+        if NT == 2 {
+            asm!("tilezero tmm1", options(nostack, nomem));
+        }
+        if MT == 2 {
+            asm!("tilezero tmm2", options(nostack, nomem));
+            if NT == 2 {
+                asm!("tilezero tmm3", options(nostack, nomem));
+            }
+        }
     }
     for step in 0..steps {
         let bs = b.add(step * 2 * TILE * 64);
