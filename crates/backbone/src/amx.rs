@@ -25,6 +25,8 @@ use std::sync::OnceLock;
 use half::bf16;
 use rayon::prelude::*;
 
+use crate::matmul::SendPtr;
+
 /// Rows (and f32 columns) of one tile.
 const TILE: usize = 16;
 /// bf16 values of K that one tile row holds (64 bytes).
@@ -127,6 +129,7 @@ pub fn matmul_bf16(x: &[f32], w: &[bf16], y: &mut [f32], m: usize, n: usize, k: 
     (0..panels.div_ceil(per_task))
         .into_par_iter()
         .for_each(|task| {
+            // Moves the whole SendPtr into the closure (a bare field capture would not be Send).
             let out = out;
             let t0 = task * per_task;
             let t1 = (t0 + per_task).min(panels);
@@ -135,11 +138,6 @@ pub fn matmul_bf16(x: &[f32], w: &[bf16], y: &mut [f32], m: usize, n: usize, k: 
             unsafe { column_tiles(&xa, w, out.0, m, n, k, kp, t0 * TILE, t1 * TILE) };
         });
 }
-
-#[derive(Clone, Copy)]
-struct SendPtr(*mut f32);
-unsafe impl Send for SendPtr {}
-unsafe impl Sync for SendPtr {}
 
 /// x rounded to bf16 (nearest even) and laid out tile by tile, so that every A-tile load
 /// reads 1 KiB of consecutive memory: `xa[tile][step][row][col] = x[16·tile + row][32·step + col]`,

@@ -91,8 +91,9 @@ const BLOCK_BYTES: usize = 512 * 1024;
 /// Bytes of one row's K-slice: an MR-row activation tile of 4 × 4 KiB stays in L1.
 const KC_BYTES: usize = 4096;
 
+/// The output pointer handed to parallel tasks that each write disjoint columns.
 #[derive(Clone, Copy)]
-struct SendPtr(*mut f32);
+pub(crate) struct SendPtr(pub(crate) *mut f32);
 unsafe impl Send for SendPtr {}
 unsafe impl Sync for SendPtr {}
 
@@ -203,6 +204,7 @@ fn for_each_column_block(
     let rows = block_rows(n, k, weight_bytes);
     let out = SendPtr(y.as_mut_ptr());
     (0..n.div_ceil(rows)).into_par_iter().for_each(|index| {
+        // Moves the whole SendPtr into the closure (a bare field capture would not be Send).
         let out = out;
         let n0 = index * rows;
         block(out.0, n0, (n0 + rows).min(n));
