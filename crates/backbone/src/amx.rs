@@ -195,61 +195,27 @@ unsafe fn column_tiles(
             let a = |i: usize| x.add((i * kp + k0 * TILE) * 2);
             let c = |i: usize| y.add(i * n + j);
             let ld = (TILE_K * 2, n * 4);
-            let pair = |i: usize| {
-                if two {
-                    tiles::<2, 2>(
-                        a(i),
-                        a(i + TILE),
-                        b,
-                        c(i),
-                        c(i + TILE),
-                        steps,
-                        ld,
-                        accumulate,
-                    )
+            // Rows i.. as `count` (1 or 2) activation tiles against the panel's weight tiles.
+            let run = |i: usize, count: usize| {
+                let (a0, c0) = (a(i), c(i));
+                let (a1, c1) = if count == 2 {
+                    (a(i + TILE), c(i + TILE))
                 } else {
-                    tiles::<2, 1>(
-                        a(i),
-                        a(i + TILE),
-                        b,
-                        c(i),
-                        c(i + TILE),
-                        steps,
-                        ld,
-                        accumulate,
-                    )
+                    (a0, c0)
+                };
+                match (count == 2, two) {
+                    (true, true) => tiles::<2, 2>(a0, a1, b, c0, c1, steps, ld, accumulate),
+                    (true, false) => tiles::<2, 1>(a0, a1, b, c0, c1, steps, ld, accumulate),
+                    (false, true) => tiles::<1, 2>(a0, a1, b, c0, c1, steps, ld, accumulate),
+                    (false, false) => tiles::<1, 1>(a0, a1, b, c0, c1, steps, ld, accumulate),
                 }
             };
             for i in (0..pairs_end).step_by(2 * TILE) {
-                pair(i);
+                run(i, 2);
             }
             if left > 0 {
                 last.load();
-                if left > TILE {
-                    pair(pairs_end);
-                } else if two {
-                    tiles::<1, 2>(
-                        a(pairs_end),
-                        a(pairs_end),
-                        b,
-                        c(pairs_end),
-                        c(pairs_end),
-                        steps,
-                        ld,
-                        accumulate,
-                    );
-                } else {
-                    tiles::<1, 1>(
-                        a(pairs_end),
-                        a(pairs_end),
-                        b,
-                        c(pairs_end),
-                        c(pairs_end),
-                        steps,
-                        ld,
-                        accumulate,
-                    );
-                }
+                run(pairs_end, if left > TILE { 2 } else { 1 });
                 main.load();
             }
         }
