@@ -62,7 +62,9 @@ for name, prec, s, r, ref in rows:
 print()
 for p in ("f32", "bf16"):
     c = v[p]["capture"]
-    print(f"vla {p}: capture overhead {c['overhead_pct_of_chunk']['median']:+.3f}% of the chunk, "
+    work = c.get("work_pct_of_chunk", {}).get("median", float("nan"))
+    print(f"vla {p}: capture overhead {c['overhead_pct_of_chunk']['median']:+.3f}% of the chunk "
+          f"(paired on/off), capture's own work {work:.3f}% of the chunk, "
           f"horizon decision {v[p]['latency_ms']['horizon']['median']:.3f} ms")
 ratios = {
     "vla_f32_vs_torch_f32": t["float32"]["median_s"] / chunk_s(v["f32"]),

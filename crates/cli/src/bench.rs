@@ -6,7 +6,9 @@
 //! denoising loop without capture and with the AutoHorizon capture (one step, every layer and
 //! head) in alternating order, and Alg. 1 on the captured step. The capture overhead is the
 //! paired ratio of the two denoising times inside each run, so machine noise that spans a run
-//! cancels. Medians and spreads are over `--runs` runs after `--warmup` discarded ones.
+//! cancels; the capture's own work (the time spent recording, timed where it happens) is
+//! reported beside it, since that difference is often smaller than what the noise leaves.
+//! Medians and spreads are over `--runs` runs after `--warmup` discarded ones.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -148,6 +150,8 @@ struct Run {
     prefix: f64,
     denoise_off: f64,
     denoise_on: f64,
+    /// The capture's own work inside `denoise_on` (`Sample::capture_time`).
+    capture_work: f64,
     horizon: f64,
     horizon_value: usize,
 }
@@ -223,6 +227,7 @@ fn one_run(
         prefix: prefix_ms,
         denoise_off,
         denoise_on,
+        capture_work: sample.capture_time.as_secs_f64() * 1e3,
         horizon,
         horizon_value: estimate.horizon,
     })
@@ -282,6 +287,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let capture_ratio = col(&|r| r.denoise_on / r.denoise_off);
     let capture_overhead_pct =
         col(&|r| 100.0 * (r.denoise_on - r.denoise_off) / (r.prefix + r.denoise_off));
+    let capture_work = col(&|r| r.capture_work);
+    let capture_work_pct = col(&|r| 100.0 * r.capture_work / (r.prefix + r.denoise_off));
     let horizons: Vec<usize> = runs.iter().map(|r| r.horizon_value).collect();
     let ckpt_bytes = checkpoint_bytes(&dir);
     let threads = vla_backbone::matmul::threads();
@@ -321,6 +328,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 "steps_captured": 1,
                 "ratio_on_over_off": capture_ratio.json(),
                 "overhead_pct_of_chunk": capture_overhead_pct.json(),
+                "work_ms": capture_work.json(),
+                "work_pct_of_chunk": capture_work_pct.json(),
             },
             "horizon": horizons,
         });
@@ -365,9 +374,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
         );
     }
     println!(
-        "capture overhead: ×{:.4} of denoising (median, paired), {:+.3}% of the chunk",
+        "capture overhead: ×{:.4} of denoising (median, paired), {:+.3}% of the chunk; \
+         capture's own work {:.1} ms = {:.3}% of the chunk (median)",
         capture_ratio.median(),
-        capture_overhead_pct.median()
+        capture_overhead_pct.median(),
+        capture_work.median(),
+        capture_work_pct.median()
     );
     println!(
         "load: cold {:.0} ms, warm {} · peak RSS {} (checkpoint {}) · horizon {:?}",

@@ -7,6 +7,7 @@
 
 use std::ops::Range;
 use std::str::FromStr;
+use std::time::{Duration, Instant};
 
 use candle_core::{DType, Tensor};
 use vla_backbone::AttentionObserver;
@@ -197,6 +198,8 @@ pub(crate) struct StepObserver<'a> {
     pub intervention: Option<Intervention>,
     pub language: &'a Range<usize>,
     pub recorded: Option<Vec<Tensor>>,
+    /// Time spent in the recording below.
+    pub record_time: Duration,
 }
 
 impl AttentionObserver for StepObserver<'_> {
@@ -208,7 +211,9 @@ impl AttentionObserver for StepObserver<'_> {
             None => probs,
         };
         if let Some(recorded) = &mut self.recorded {
+            let started = Instant::now();
             recorded.push(probs.get(0)?.to_dtype(DType::F32)?);
+            self.record_time += started.elapsed();
         }
         Ok(probs)
     }

@@ -2,6 +2,8 @@
 //! reading the prefix cache at every step.
 
 use candle_core::{DType, Module, Tensor};
+use std::time::{Duration, Instant};
+
 use vla_backbone::NoObserver;
 
 use crate::capture::{scatter_step, AttentionCapture, Intervention, StepObserver, StepSelection};
@@ -22,6 +24,11 @@ pub struct Sample {
     /// (B, chunk, max_action_dim), in the model's normalised action space.
     pub actions: Tensor,
     pub attention: Option<AttentionCapture>,
+    /// Time spent recording attention (zero without capture): taking each layer's weights
+    /// and laying them over the logical keys. This is all the work capture adds — the expert
+    /// computes its attention probabilities either way — so it measures the capture's cost
+    /// without the run-to-run noise of timing the loop with and without it.
+    pub capture_time: Duration,
 }
 
 /// `torch.linspace(0, 1, n)` in f64, reproduced point for point: the second half is counted
@@ -114,6 +121,7 @@ impl Pi05 {
         let mut captured_steps = Vec::new();
         let mut weights = Vec::new();
         let mut action_weights = Vec::new();
+        let mut capture_time = Duration::ZERO;
         for step in 0..steps {
             let t = (1.0 + step as f64 * dt) as f32;
             let capture = options.capture.contains(step);
@@ -122,10 +130,14 @@ impl Pi05 {
                     intervention: options.intervention,
                     language: &prefix.layout.language,
                     recorded: capture.then(Vec::new),
+                    record_time: Duration::ZERO,
                 };
                 let v_t = self.velocity(prefix, &x_t, t, &mut observer)?;
+                capture_time += observer.record_time;
                 if let Some(recorded) = observer.recorded {
+                    let started = Instant::now();
                     scatter_step(&recorded, &prefix.layout, &mut weights, &mut action_weights)?;
+                    capture_time += started.elapsed();
                     captured_steps.push(step);
                 }
                 v_t
@@ -147,6 +159,7 @@ impl Pi05 {
         Ok(Sample {
             actions: x_t,
             attention,
+            capture_time,
         })
     }
 

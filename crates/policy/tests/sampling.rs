@@ -45,6 +45,9 @@ fn capturing_attention_leaves_actions_bit_identical() {
         (0..10).collect::<Vec<_>>()
     );
     assert_eq!(values(&plain.actions), values(&captured.actions));
+    // The capture's own time is accounted only where there is a capture.
+    assert_eq!(plain.capture_time, std::time::Duration::ZERO);
+    assert!(captured.capture_time > std::time::Duration::ZERO);
 }
 
 #[test]
