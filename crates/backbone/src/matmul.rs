@@ -7,8 +7,9 @@
 //! * bf16 weights: activations rounded to bf16 once per call, then AVX512-BF16 `vdpbf16ps`
 //!   (32 bf16 products summed pairwise into 16 f32 lanes per instruction), f32 accumulation.
 //!
-//! Both are dot-product kernels over a 4 × 4 tile of (activation row, weight row) pairs:
-//! 8 loads feed 16 multiply-adds per K-step, the 16 accumulators are reduced horizontally
+//! Both are dot-product kernels over a 6 × 4 tile of (activation row, weight row) pairs:
+//! 10 loads feed 24 multiply-adds per K-step (24 accumulators, 4 weight registers and one
+//! activation register of the 32), the accumulators are reduced horizontally
 //! once at the end of K. Work is split over blocks of weight rows with rayon (the same global
 //! pool candle's own GEMM uses, so the two never oversubscribe the cores); a block is sized
 //! to stay in L2 while every activation tile streams past it.
@@ -84,11 +85,11 @@ pub fn kernel_name(bf16_weights: bool) -> &'static str {
     }
 }
 
-const MR: usize = 4;
+const MR: usize = 6;
 const NR: usize = 4;
 /// Bytes of weight rows one task keeps hot in L2 while the activation tiles stream past.
 const BLOCK_BYTES: usize = 512 * 1024;
-/// Bytes of one row's K-slice: an MR-row activation tile of 4 × 4 KiB stays in L1.
+/// Bytes of one row's K-slice: an MR-row activation tile of 6 × 4 KiB stays in L1.
 const KC_BYTES: usize = 4096;
 
 /// The output pointer handed to parallel tasks that each write disjoint columns.
@@ -424,6 +425,14 @@ mod avx512 {
     macro_rules! dispatch_tile {
         ($kernel:ident, $r:expr, $c:expr, $($args:expr),*) => {
             match ($r, $c) {
+                (6, 4) => $kernel::<6, 4>($($args),*),
+                (6, 3) => $kernel::<6, 3>($($args),*),
+                (6, 2) => $kernel::<6, 2>($($args),*),
+                (6, 1) => $kernel::<6, 1>($($args),*),
+                (5, 4) => $kernel::<5, 4>($($args),*),
+                (5, 3) => $kernel::<5, 3>($($args),*),
+                (5, 2) => $kernel::<5, 2>($($args),*),
+                (5, 1) => $kernel::<5, 1>($($args),*),
                 (4, 4) => $kernel::<4, 4>($($args),*),
                 (4, 3) => $kernel::<4, 3>($($args),*),
                 (4, 2) => $kernel::<4, 2>($($args),*),
