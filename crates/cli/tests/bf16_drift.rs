@@ -5,8 +5,12 @@
 //! `--precision bf16`, and compares the actions; on the demo checkpoint also the two bf16
 //! kernels (AMX tiles and AVX512-BF16 dot products, `VLA_NO_AMX=1`) with each other.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
+
+use common::json_actions;
 
 /// Measured max |bf16 − f32| on this fixture: 4.2e-3 (max |action| 4.6; vdpbf16ps kernel —
 /// the fixture is too small for AMX tiles);
@@ -32,16 +36,10 @@ fn run_actions(args: &[&str], env: &[(&str, &str)]) -> Vec<f32> {
         String::from_utf8_lossy(&out.stderr)
     );
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
-    json["actions"]
-        .as_array()
-        .expect("actions")
-        .iter()
-        .flat_map(|row| {
-            row.as_array()
-                .expect("row")
-                .iter()
-                .map(|v| v.as_f64().expect("number") as f32)
-        })
+    json_actions(&json)
+        .into_iter()
+        .flatten()
+        .map(|v| v as f32)
         .collect()
 }
 

@@ -8,7 +8,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::npy_f32;
+use common::{json_actions, npy_f32};
 
 fn demo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../weights/demo")
@@ -70,21 +70,6 @@ fn json(extra: &[&str]) -> serde_json::Value {
     serde_json::from_str(ok(&demo_str(), &args).trim()).expect("one JSON object")
 }
 
-fn actions(v: &serde_json::Value) -> Vec<Vec<f64>> {
-    v["actions"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|row| {
-            row.as_array()
-                .unwrap()
-                .iter()
-                .map(|x| x.as_f64().unwrap())
-                .collect()
-        })
-        .collect()
-}
-
 #[test]
 fn readme_command_prints_the_table_and_a_horizon() {
     let out = ok(&demo_str(), &[]);
@@ -100,7 +85,7 @@ fn readme_command_prints_the_table_and_a_horizon() {
 #[test]
 fn json_has_actions_and_horizon() {
     let v = json(&[]);
-    let a = actions(&v);
+    let a = json_actions(&v);
     assert_eq!(a.len(), 50);
     assert!(a
         .iter()
@@ -113,9 +98,9 @@ fn json_has_actions_and_horizon() {
 
 #[test]
 fn seeds_reproduce_and_differ() {
-    let a = actions(&json(&["--seed", "7"]));
-    let b = actions(&json(&["--seed", "7"]));
-    let c = actions(&json(&["--seed", "8"]));
+    let a = json_actions(&json(&["--seed", "7"]));
+    let b = json_actions(&json(&["--seed", "7"]));
+    let c = json_actions(&json(&["--seed", "8"]));
     assert_eq!(a, b, "same seed, same chunk");
     assert_ne!(a, c, "different seeds, different chunks");
 }
@@ -129,15 +114,15 @@ fn noise_file_is_used() {
         .collect();
     std::fs::write(&path, npy_f32(&[50, 32], &noise)).unwrap();
     let p = path.to_str().unwrap();
-    let with_file_seed0 = actions(&json(&["--noise", p, "--seed", "0"]));
-    let with_file_seed9 = actions(&json(&["--noise", p, "--seed", "9"]));
+    let with_file_seed0 = json_actions(&json(&["--noise", p, "--seed", "0"]));
+    let with_file_seed9 = json_actions(&json(&["--noise", p, "--seed", "9"]));
     assert_eq!(
         with_file_seed0, with_file_seed9,
         "the file's noise, not the seed's"
     );
     assert_ne!(
         with_file_seed0,
-        actions(&json(&["--seed", "0"])),
+        json_actions(&json(&["--seed", "0"])),
         "the file changes the chunk"
     );
 }

@@ -2,6 +2,8 @@
 //! driven by a tungstenite client and vla-server's msgpack-numpy codec; replies compared with
 //! `vla infer --json` on the same observation and seed.
 
+mod common;
+
 use std::io::{BufRead, BufReader};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
@@ -9,6 +11,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use common::json_actions;
 use tungstenite::{Message, WebSocket};
 use vla_server::{close_code, DType, NdArray, Observation, Value};
 
@@ -173,18 +176,7 @@ fn vla_infer(png: &Path, seed: u64, extra: &[&str]) -> (Vec<Vec<f64>>, u64) {
     );
     let json: serde_json::Value =
         serde_json::from_slice(&out.stdout).expect("vla infer --json output");
-    let actions = json["actions"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|row| {
-            row.as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap())
-                .collect()
-        })
-        .collect();
+    let actions = json_actions(&json);
     (actions, json["horizon"].as_u64().unwrap())
 }
 

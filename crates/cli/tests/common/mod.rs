@@ -29,3 +29,19 @@ pub fn npy_f32(shape: &[usize], data: &[f32]) -> Vec<u8> {
         data.iter().flat_map(|v| v.to_le_bytes()).collect(),
     )
 }
+
+/// The `actions` rows of a `vla infer --json` object.
+pub fn json_actions(json: &serde_json::Value) -> Vec<Vec<f64>> {
+    json["actions"]
+        .as_array()
+        .expect("`actions` is an array")
+        .iter()
+        .map(|row| {
+            row.as_array()
+                .expect("an action row is an array")
+                .iter()
+                .map(|v| v.as_f64().expect("an action is a number"))
+                .collect()
+        })
+        .collect()
+}
