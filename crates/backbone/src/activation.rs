@@ -1,9 +1,11 @@
-//! GELU, tanh approximation — the activation of SigLIP's MLP and of Gemma's GeGLU.
+//! The two element-wise exponentials of the models: GELU (tanh approximation) — the
+//! activation of SigLIP's MLP and of Gemma's GeGLU — and the attention softmax.
 //!
 //! candle's CPU `gelu` calls libm's `tanhf` once per element; at the prefix's 552 × 16384
 //! gate per layer that made the activation a fifth of the bf16 chunk. Here it is evaluated
 //! as `x · σ(2u)`, which equals `½x(1 + tanh u)` with `u = √(2/π)(x + 0.044715x³)` but does
 //! not cancel for negative x, sixteen lanes at a time with an exp accurate to about one ulp.
+//! The softmax uses the same exp, fused with the attention's score scaling.
 
 use candle_core::{CpuStorage, DType, Result, Storage, Tensor};
 use rayon::prelude::*;
@@ -69,6 +71,45 @@ fn apply(x: &[f32], up: Option<&[f32]>, out: &mut [f32]) {
     }
 }
 
+/// `softmax(scale · row)` of each `cols`-long row of `values`, in place, as candle's
+/// `softmax_last_dim` of the scaled scores computes it: the product rounded to f32, then
+/// `e^(t − max t)` over the row's f32 sum.
+pub fn softmax_rows_scaled(values: &mut [f32], cols: usize, scale: f32) {
+    if cols == 0 {
+        return;
+    }
+    let rows_per_task = (CHUNK / cols).max(1);
+    values
+        .par_chunks_mut(rows_per_task * cols)
+        .for_each(|rows| {
+            for row in rows.chunks_exact_mut(cols) {
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU has AVX-512F; the kernel stays within `row`.
+                    unsafe { avx512::softmax_scaled(row, scale) };
+                    continue;
+                }
+                softmax_scaled_scalar(row, scale);
+            }
+        });
+}
+
+fn softmax_scaled_scalar(row: &mut [f32], scale: f32) {
+    let mut max = f32::NEG_INFINITY;
+    for v in row.iter_mut() {
+        *v *= scale;
+        max = max.max(*v);
+    }
+    let mut sum = 0.0f32;
+    for v in row.iter_mut() {
+        *v = (*v - max).exp();
+        sum += *v;
+    }
+    for v in row.iter_mut() {
+        *v /= sum;
+    }
+}
+
 /// The scalar form of the same function, for CPUs without AVX-512 and for the tests.
 pub fn gelu_scalar(x: f32) -> f32 {
     let u = SQRT_2_OVER_PI * (x + CUBIC * x * x * x);
@@ -120,16 +161,48 @@ mod avx512 {
         _mm512_div_ps(x, _mm512_add_ps(_mm512_set1_ps(1.0), e))
     }
 
+    fn tail_mask(remaining: usize) -> __mmask16 {
+        if remaining >= 16 {
+            0xffff
+        } else {
+            (1u32 << remaining) as u16 - 1
+        }
+    }
+
+    /// One row of [`super::softmax_rows_scaled`]: scale and max, exp and sum, divide.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn softmax_scaled(row: &mut [f32], scale: f32) {
+        let (len, ptr) = (row.len(), row.as_mut_ptr());
+        let scale = _mm512_set1_ps(scale);
+        let mut max = _mm512_set1_ps(f32::NEG_INFINITY);
+        for i in (0..len).step_by(16) {
+            let mask = tail_mask(len - i);
+            let t = _mm512_mul_ps(_mm512_maskz_loadu_ps(mask, ptr.add(i)), scale);
+            _mm512_mask_storeu_ps(ptr.add(i), mask, t);
+            max = _mm512_mask_max_ps(max, mask, max, t);
+        }
+        let max = _mm512_set1_ps(_mm512_reduce_max_ps(max));
+        let mut sum = _mm512_setzero_ps();
+        for i in (0..len).step_by(16) {
+            let mask = tail_mask(len - i);
+            let e = exp(_mm512_sub_ps(_mm512_maskz_loadu_ps(mask, ptr.add(i)), max));
+            _mm512_mask_storeu_ps(ptr.add(i), mask, e);
+            sum = _mm512_mask_add_ps(sum, mask, sum, e);
+        }
+        let sum = _mm512_set1_ps(_mm512_reduce_add_ps(sum));
+        for i in (0..len).step_by(16) {
+            let mask = tail_mask(len - i);
+            let e = _mm512_maskz_loadu_ps(mask, ptr.add(i));
+            _mm512_mask_storeu_ps(ptr.add(i), mask, _mm512_div_ps(e, sum));
+        }
+    }
+
     #[target_feature(enable = "avx512f")]
     pub unsafe fn apply(x: &[f32], up: Option<&[f32]>, out: &mut [f32]) {
         let len = out.len();
         let mut i = 0;
         while i < len {
-            let mask: __mmask16 = if len - i >= 16 {
-                0xffff
-            } else {
-                (1u32 << (len - i)) as u16 - 1
-            };
+            let mask = tail_mask(len - i);
             let v = gelu(_mm512_maskz_loadu_ps(mask, x.as_ptr().add(i)));
             let v = match up {
                 Some(u) => _mm512_mul_ps(v, _mm512_maskz_loadu_ps(mask, u.as_ptr().add(i))),
@@ -209,6 +282,37 @@ mod tests {
                 "element {i}: {} vs {want}",
                 got[i]
             );
+        }
+    }
+
+    /// Scaled softmax against the f64 function, over row lengths with and without a ragged
+    /// 16-lane tail, large scores included (the max subtraction keeps them finite).
+    #[test]
+    fn softmax_matches_the_f64_function() {
+        for cols in [1, 7, 16, 50, 602] {
+            let rows = 3;
+            let mut values: Vec<f32> = (0..rows * cols)
+                .map(|i| ((i * 37 % 101) as f32 - 50.0) * if i % 5 == 0 { 9.0 } else { 0.7 })
+                .collect();
+            let input = values.clone();
+            softmax_rows_scaled(&mut values, cols, 0.3);
+            for (got, row) in values.chunks_exact(cols).zip(input.chunks_exact(cols)) {
+                let t: Vec<f64> = row.iter().map(|&v| (v * 0.3) as f64).collect();
+                let max = t.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                let sum: f64 = t.iter().map(|v| (v - max).exp()).sum();
+                for (&g, v) in got.iter().zip(&t) {
+                    let want = (v - max).exp() / sum;
+                    assert!(
+                        (g as f64 - want).abs() <= 2e-6 * want + 1e-30,
+                        "{g} vs {want}"
+                    );
+                }
+                let mut scalar = row.to_vec();
+                softmax_scaled_scalar(&mut scalar, 0.3);
+                for (&g, &s) in got.iter().zip(&scalar) {
+                    assert!((g - s).abs() <= 2e-6 * s.abs() + 1e-30);
+                }
+            }
         }
     }
 

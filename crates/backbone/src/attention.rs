@@ -5,7 +5,7 @@
 //! still one softmax over all blocks, in block order, exactly as attention over the
 //! concatenation would give.
 
-use candle_core::{Result, Tensor};
+use candle_core::{DType, Result, Tensor};
 
 /// Keys and values of one block of tokens, each (B, kv_heads, T, head_dim), RoPE applied to keys.
 #[derive(Debug, Clone)]
@@ -46,6 +46,21 @@ impl AttentionObserver for NoObserver {
 /// Query heads are grouped by the key/value head they share, so each block costs one matmul
 /// per key/value head instead of one per query head.
 pub fn attend(
+    q: &Tensor,
+    blocks: &[&KvBlock],
+    scale: f64,
+    edit_probs: impl FnMut(Tensor) -> Result<Tensor>,
+) -> Result<Tensor> {
+    let on_cpu_f32 = |t: &Tensor| t.device().is_cpu() && t.dtype() == DType::F32;
+    if on_cpu_f32(q) && blocks.iter().all(|b| on_cpu_f32(&b.k) && on_cpu_f32(&b.v)) {
+        return crate::attention_cpu::attend(q, blocks, scale, edit_probs);
+    }
+    attend_with_tensor_ops(q, blocks, scale, edit_probs)
+}
+
+/// [`attend`] in candle's tensor ops, for every device (the CPU's f32 path computes the
+/// same products in place, without the concatenations and copies).
+pub fn attend_with_tensor_ops(
     q: &Tensor,
     blocks: &[&KvBlock],
     scale: f64,

@@ -13,6 +13,7 @@ pub mod activation;
 #[cfg(target_arch = "x86_64")]
 mod amx;
 pub mod attention;
+mod attention_cpu;
 pub mod gemma;
 pub mod linear;
 pub mod matmul;

@@ -163,34 +163,90 @@ pub fn matmul_f32_packed(
     if m == 0 || n == 0 {
         return;
     }
-    // y is m × n row-major (column stride 1, row stride n), x is m × k row-major, and wᵀ is
-    // k × n with element (p, j) at w[j·k + p] (column stride k, row stride 1). With
-    // `read_dst` false, y is overwritten: y = 1 · x·wᵀ.
+    // y is m × n row-major, x is m × k row-major, and wᵀ is k × n with element (p, j) at
+    // w[j·k + p] (row stride 1, column stride k).
     // SAFETY: the strides describe exactly the buffers whose lengths `check` verified.
     unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            y.as_mut_ptr(),
-            1,
-            n as isize,
+        gemm_strided(
+            (m, n, k),
+            Strided::row_major(y.as_mut_ptr(), n),
+            Strided::row_major(x.as_ptr(), k),
+            Strided::column_major(w.as_ptr(), k),
             false,
-            x.as_ptr(),
-            1,
-            k as isize,
-            w.as_ptr(),
-            k as isize,
-            1,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::Rayon(threads()),
+            true,
         );
     }
     add_bias(y, bias, n);
+}
+
+/// A matrix operand given by its first element and its row and column strides (elements).
+#[derive(Clone, Copy)]
+pub(crate) struct Strided<P> {
+    pub ptr: P,
+    pub row_stride: isize,
+    pub col_stride: isize,
+}
+
+impl<P> Strided<P> {
+    pub fn row_major(ptr: P, row_len: usize) -> Self {
+        Self {
+            ptr,
+            row_stride: row_len as isize,
+            col_stride: 1,
+        }
+    }
+
+    pub fn column_major(ptr: P, column_len: usize) -> Self {
+        Self {
+            ptr,
+            row_stride: 1,
+            col_stride: column_len as isize,
+        }
+    }
+}
+
+/// `dst (m × n) = lhs (m × k) · rhs (k × n)`, or `dst += …` with `accumulate`, on the `gemm`
+/// crate's packed kernels, any strides; `parallel` splits the call over rayon's pool (leave it
+/// off when the caller already runs one call per thread).
+///
+/// # Safety
+/// Every element the shapes and strides address must lie inside its buffer, and `dst` must
+/// not overlap the operands or be written by anyone else during the call.
+pub(crate) unsafe fn gemm_strided(
+    (m, n, k): (usize, usize, usize),
+    dst: Strided<*mut f32>,
+    lhs: Strided<*const f32>,
+    rhs: Strided<*const f32>,
+    accumulate: bool,
+    parallel: bool,
+) {
+    let parallelism = if parallel {
+        gemm::Parallelism::Rayon(threads())
+    } else {
+        gemm::Parallelism::None
+    };
+    // gemm computes dst = α·dst + β·lhs·rhs, reading dst only when asked to.
+    gemm::gemm(
+        m,
+        n,
+        k,
+        dst.ptr,
+        dst.col_stride,
+        dst.row_stride,
+        accumulate,
+        lhs.ptr,
+        lhs.col_stride,
+        lhs.row_stride,
+        rhs.ptr,
+        rhs.col_stride,
+        rhs.row_stride,
+        if accumulate { 1.0 } else { 0.0 },
+        1.0,
+        false,
+        false,
+        false,
+        parallelism,
+    );
 }
 
 /// Splits y's columns (weight rows) into L2-sized blocks of `weight_bytes`-wide elements and
