@@ -1,6 +1,7 @@
 //! The linear layers' GEMM at π0.5's shapes: our AVX-512 f32 kernel, the `gemm` crate's packed
-//! f32 kernel called directly, our AVX512-BF16 and AMX
-//! bf16 kernels and candle's matmul (the previous path), same inputs, one process.
+//! f32 kernel called directly, our AVX512-BF16 and AMX bf16 kernels (AMX also with the weights
+//! repacked once, as the action expert runs) and candle's matmul (the previous path), same
+//! inputs, one process.
 //!
 //!     CARGO_TARGET_DIR=/work/targets/perf cargo bench -p vla-benches --bench matmul
 //!
@@ -87,6 +88,11 @@ fn main() {
                 matmul::matmul_bf16_with(Backend::Amx, &x, &wb, None, &mut y, m, n, k)
             });
             report(&format!("{label} ours bf16 Amx"), &s, &rate(&s));
+            let packed = matmul::AmxWeights::new(&wb, n, k).expect("AMX weights");
+            let s = time_ms(1, n_runs, || {
+                matmul::matmul_bf16_prepacked(&x, &wb, &packed, None, &mut y, m, n, k)
+            });
+            report(&format!("{label} ours bf16 Amx prepacked"), &s, &rate(&s));
         }
         if m * n * k <= 50 * 4096 * 1024 {
             // candle's bf16 matmul widens both operands to f32 on every call.

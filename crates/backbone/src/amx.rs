@@ -117,8 +117,25 @@ impl TileConfig {
 
 /// `y (m × n) = bf16(x) (m × k) · wᵀ`, w (n × k) bf16 row-major, for columns `0..n/16·16`;
 /// the caller computes any remaining columns. Callers check [`available`] first.
-pub fn matmul_bf16(x: &[f32], w: &[bf16], y: &mut [f32], m: usize, n: usize, k: usize) {
+/// `prepacked`, when given, holds `w` already in B-tile order (built once with
+/// [`PackedWeights::new`]), which spares the per-call repacking.
+pub fn matmul_bf16(
+    x: &[f32],
+    w: &[bf16],
+    prepacked: Option<&PackedWeights>,
+    y: &mut [f32],
+    m: usize,
+    n: usize,
+    k: usize,
+) {
     assert!(available(), "AMX bf16 is not available on this machine");
+    if let Some(packed) = prepacked {
+        assert_eq!(
+            (packed.n, packed.k),
+            (n, k),
+            "prepacked weights of another shape"
+        );
+    }
     let kp = k.div_ceil(TILE_K) * TILE_K;
     let xa = activations_bf16(x, m, k, kp);
     let panels = n / TILE;
@@ -135,8 +152,60 @@ pub fn matmul_bf16(x: &[f32], w: &[bf16], y: &mut [f32], m: usize, n: usize, k: 
             let t1 = (t0 + per_task).min(panels);
             // SAFETY: AMX is available (asserted above); the task writes only y's columns
             // t0·16..t1·16, and every pointer stays inside x, w and y as sized by m, n, k.
-            unsafe { column_tiles(&xa, w, out.0, m, n, k, kp, t0 * TILE, t1 * TILE) };
+            unsafe { column_tiles(&xa, w, prepacked, out.0, m, n, k, kp, t0 * TILE, t1 * TILE) };
         });
+}
+
+/// A weight matrix (n × k bf16) in the B-tile order of [`pack_panel`], every 32-row panel
+/// over the whole K: for a layer that runs many times on few rows — the action expert's 50
+/// tokens, ten steps a chunk — repacking per call would cost about as much as the tiles'
+/// products. Same size as the weights.
+pub struct PackedWeights {
+    /// `[panel][step][tile][pair row][col]`, 512 u32 per K-step of a panel.
+    panels: Vec<u32>,
+    n: usize,
+    k: usize,
+}
+
+/// u32 per K-step of a 32-row panel: two 16 × 16 B tiles.
+const PANEL_STEP: usize = 2 * TILE * TILE;
+
+impl PackedWeights {
+    /// Repacks the first `n / 16 · 16` rows of `w` (the ones the tiles compute). Callers
+    /// check [`available`] first.
+    pub fn new(w: &[bf16], n: usize, k: usize) -> Self {
+        assert!(available(), "AMX bf16 is not available on this machine");
+        assert_eq!(w.len(), n * k, "weights are not n × k");
+        let covered = n / TILE * TILE;
+        let steps = k.div_ceil(TILE_K);
+        let mut panels = vec![0u32; covered.div_ceil(2 * TILE) * steps * PANEL_STEP];
+        if steps > 0 {
+            panels
+                .par_chunks_mut(steps * PANEL_STEP)
+                .enumerate()
+                .for_each(|(panel, out)| {
+                    let j = panel * 2 * TILE;
+                    let count = if j + TILE < covered { 2 } else { 1 };
+                    for k0 in (0..k).step_by(KC) {
+                        let chunk_steps = (k - k0).min(KC).div_ceil(TILE_K);
+                        let at = k0 / TILE_K * PANEL_STEP;
+                        // SAFETY: AVX-512 is available (part of `available`); the panel's
+                        // rows j..j + 16·count < n and columns < k lie inside w, and
+                        // `chunk_steps` steps fill out[at..] exactly.
+                        unsafe { pack_panel(w, k, k0, chunk_steps, j, count, &mut out[at..]) };
+                    }
+                });
+        }
+        Self { panels, n, k }
+    }
+
+    /// The B tiles of the panel starting at weight row `j` (a multiple of 32), from K-chunk
+    /// `k0` (a multiple of [`KC`]) on.
+    fn panel(&self, j: usize, k0: usize) -> *const u32 {
+        let steps = self.k.div_ceil(TILE_K);
+        let at = (j / (2 * TILE) * steps + k0 / TILE_K) * PANEL_STEP;
+        self.panels[at..].as_ptr()
+    }
 }
 
 /// x rounded to bf16 (nearest even) and laid out tile by tile, so that every A-tile load
@@ -166,6 +235,7 @@ fn activations_bf16(x: &[f32], m: usize, k: usize, kp: usize) -> Vec<bf16> {
 unsafe fn column_tiles(
     xa: &[bf16],
     w: &[bf16],
+    prepacked: Option<&PackedWeights>,
     y: *mut f32,
     m: usize,
     n: usize,
@@ -181,7 +251,10 @@ unsafe fn column_tiles(
     let left = m - pairs_end;
     let main = TileConfig::for_rows(TILE, TILE);
     let last = TileConfig::for_rows(left.min(TILE), left.saturating_sub(TILE));
-    let mut panel = vec![0u32; KC / TILE_K * 2 * TILE * TILE];
+    let mut panel = match prepacked {
+        Some(_) => Vec::new(),
+        None => vec![0u32; KC / TILE_K * PANEL_STEP],
+    };
     let x = xa.as_ptr() as *const u8;
     main.load();
     for k0 in (0..k).step_by(KC) {
@@ -189,8 +262,13 @@ unsafe fn column_tiles(
         let accumulate = k0 > 0;
         for j in (n0..n1).step_by(2 * TILE) {
             let two = j + TILE < n1;
-            pack_panel(w, k, k0, steps, j, if two { 2 } else { 1 }, &mut panel);
-            let b = panel.as_ptr() as *const u8;
+            let b = match prepacked {
+                Some(packed) => packed.panel(j, k0),
+                None => {
+                    pack_panel(w, k, k0, steps, j, if two { 2 } else { 1 }, &mut panel);
+                    panel.as_ptr()
+                }
+            } as *const u8;
             // Activation row i (a multiple of 16) at this chunk's first K-step.
             let a = |i: usize| x.add((i * kp + k0 * TILE) * 2);
             let c = |i: usize| y.add(i * n + j);
@@ -254,7 +332,7 @@ unsafe fn pack_panel(
                 );
             }
             let cols = transpose_16x16(rows);
-            let dst = out.add((step * 2 + tile) * TILE * TILE);
+            let dst = out.add(step * PANEL_STEP + tile * TILE * TILE);
             for (r, col) in cols.iter().enumerate() {
                 _mm512_storeu_si512(dst.add(r * TILE) as *mut _, *col);
             }

@@ -199,6 +199,27 @@ impl Decoder {
         &self.cfg
     }
 
+    /// Repacks every projection's bf16 weights for AMX tiles once (see
+    /// [`Linear::prepack_for_amx`]): for the action expert, whose few rows run ten times a
+    /// chunk.
+    pub fn prepack_for_amx(&mut self) {
+        for layer in &mut self.layers {
+            let attn = &mut layer.self_attn;
+            let mlp = &mut layer.mlp;
+            for linear in [
+                &mut attn.q_proj,
+                &mut attn.k_proj,
+                &mut attn.v_proj,
+                &mut attn.o_proj,
+                &mut mlp.gate_proj,
+                &mut mlp.up_proj,
+                &mut mlp.down_proj,
+            ] {
+                linear.prepack_for_amx();
+            }
+        }
+    }
+
     /// Encodes a sequence that attends only to itself, returning every layer's keys/values
     /// (the prefix cache). The final hidden states are not needed by π0.5 and not computed.
     pub fn encode_cache(&self, x: &Tensor, rope: &RopeTable) -> Result<Vec<KvBlock>> {

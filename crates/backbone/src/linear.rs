@@ -1,6 +1,7 @@
 use candle_core::{CpuStorage, DType, Module, Result, Storage, Tensor};
 use candle_nn::VarBuilder;
 use half::bf16;
+use std::sync::Arc;
 
 use crate::matmul;
 
@@ -20,6 +21,8 @@ pub struct Linear {
     bias: Option<Tensor>,
     /// The bias in f32, added by the CPU kernels.
     bias_f32: Option<Vec<f32>>,
+    /// bf16 weights repacked for AMX tiles, once, for layers run many times on few rows.
+    amx: Option<Arc<matmul::AmxWeights>>,
 }
 
 impl Linear {
@@ -34,6 +37,23 @@ impl Linear {
             weight,
             bias,
             bias_f32,
+            amx: None,
+        }
+    }
+
+    /// Repacks bf16 CPU weights into AMX tile order once, so that every later call skips the
+    /// per-call repacking (worth it for the action expert: 50 rows, ten calls a chunk). Takes
+    /// as much memory again as the weight; does nothing without AMX or for other weights.
+    pub fn prepack_for_amx(&mut self) {
+        if self.amx.is_some() || self.weight.dtype() != DType::BF16 {
+            return;
+        }
+        let (n, k) = (self.weight.dims()[0], self.weight.dims()[1]);
+        let (storage, layout) = self.weight.storage_and_layout();
+        if let (Storage::Cpu(CpuStorage::BF16(w)), Some((start, end))) =
+            (&*storage, layout.contiguous_offsets())
+        {
+            self.amx = matmul::AmxWeights::new(&w[start..end], n, k).map(Arc::new);
         }
     }
 
@@ -93,7 +113,12 @@ impl Linear {
             }
             CpuStorage::BF16(w) => {
                 let w: &[bf16] = &w[w_start..w_end];
-                matmul::matmul_bf16(x, w, bias, &mut y, rows, n, in_dim)
+                match &self.amx {
+                    Some(packed) => {
+                        matmul::matmul_bf16_prepacked(x, w, packed, bias, &mut y, rows, n, in_dim)
+                    }
+                    None => matmul::matmul_bf16(x, w, bias, &mut y, rows, n, in_dim),
+                }
             }
             _ => return Ok(None),
         }

@@ -309,7 +309,7 @@ pub fn matmul_bf16_with(
     };
     #[cfg(target_arch = "x86_64")]
     if backend == Backend::Amx {
-        amx_with_leftover_columns(x, w, y, m, n, k);
+        amx_with_leftover_columns(x, w, None, y, m, n, k);
         add_bias(y, bias, n);
         return;
     }
@@ -327,6 +327,58 @@ pub fn matmul_bf16_with(
     add_bias(y, bias, n);
 }
 
+/// bf16 weights repacked once into AMX tile order, for a layer that runs many times with few
+/// rows (the action expert): [`matmul_bf16_prepacked`] then skips the per-call repacking.
+pub struct AmxWeights {
+    #[cfg(target_arch = "x86_64")]
+    packed: crate::amx::PackedWeights,
+}
+
+impl std::fmt::Debug for AmxWeights {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("AmxWeights")
+    }
+}
+
+impl AmxWeights {
+    /// `w` (n × k) repacked, or `None` where the machine has no AMX (nothing to gain).
+    pub fn new(w: &[bf16], n: usize, k: usize) -> Option<Self> {
+        if !amx_available() {
+            return None;
+        }
+        #[cfg(target_arch = "x86_64")]
+        return Some(Self {
+            packed: crate::amx::PackedWeights::new(w, n, k),
+        });
+        #[cfg(not(target_arch = "x86_64"))]
+        return None;
+    }
+}
+
+/// [`matmul_bf16`] with `w` also given repacked: the same sums (bit for bit), without the
+/// per-call repacking when the call runs on AMX tiles.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_bf16_prepacked(
+    x: &[f32],
+    w: &[bf16],
+    packed: &AmxWeights,
+    bias: Option<&[f32]>,
+    y: &mut [f32],
+    m: usize,
+    n: usize,
+    k: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if m >= AMX_MIN_ROWS && amx_available() {
+        check(x.len(), w.len(), bias.map(<[f32]>::len), y.len(), m, n, k);
+        amx_with_leftover_columns(x, w, Some(&packed.packed), y, m, n, k);
+        add_bias(y, bias, n);
+        return;
+    }
+    let _ = packed;
+    matmul_bf16(x, w, bias, y, m, n, k)
+}
+
 fn amx_available() -> bool {
     #[cfg(target_arch = "x86_64")]
     return crate::amx::available();
@@ -337,12 +389,20 @@ fn amx_available() -> bool {
 /// AMX computes whole 16-column tiles; the last n % 16 columns (weight rows, contiguous at the
 /// end of w) go through the vector kernel and are copied into place.
 #[cfg(target_arch = "x86_64")]
-fn amx_with_leftover_columns(x: &[f32], w: &[bf16], y: &mut [f32], m: usize, n: usize, k: usize) {
+fn amx_with_leftover_columns(
+    x: &[f32],
+    w: &[bf16],
+    prepacked: Option<&crate::amx::PackedWeights>,
+    y: &mut [f32],
+    m: usize,
+    n: usize,
+    k: usize,
+) {
     if m == 0 || n == 0 || k == 0 {
         y.fill(0.0);
         return;
     }
-    crate::amx::matmul_bf16(x, w, y, m, n, k);
+    crate::amx::matmul_bf16(x, w, prepacked, y, m, n, k);
     let covered = n / 16 * 16;
     if covered < n {
         let rest = n - covered;
@@ -812,6 +872,38 @@ mod tests {
                     "{backend:?} bf16 ({m}, {n}, {k}): scaled error {err}"
                 );
             }
+        }
+    }
+
+    /// Weights repacked once give the very sums of the per-call repacking — on AMX tiles where
+    /// the CPU has them (over several K-chunks, ragged K, one-tile last panels and leftover
+    /// columns), and through the ordinary kernels where it has not or the rows are too few.
+    #[test]
+    fn prepacked_bf16_weights_give_the_same_sums() {
+        let amx = AmxWeights::new(&[bf16::ZERO; 16], 1, 16).is_some();
+        assert_eq!(amx, Backend::detect_bf16() == Backend::Amx);
+        for &(m, n, k) in SHAPES
+            .iter()
+            .chain(&[(50, 48, 4100), (17, 80, 2048), (33, 100, 70)])
+        {
+            let x = values(m * k, 21 + k as u64);
+            let w: Vec<bf16> = values(n * k, 22 + m as u64)
+                .into_iter()
+                .map(bf16::from_f32)
+                .collect();
+            let bias = values(n, 23);
+            let mut want = vec![f32::NAN; m * n];
+            matmul_bf16(&x, &w, Some(&bias), &mut want, m, n, k);
+            let Some(packed) = AmxWeights::new(&w, n, k) else {
+                continue;
+            };
+            let mut got = vec![f32::NAN; m * n];
+            matmul_bf16_prepacked(&x, &w, &packed, Some(&bias), &mut got, m, n, k);
+            let same = got
+                .iter()
+                .zip(&want)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(same, "prepacked ({m}, {n}, {k}) differs");
         }
     }
 

@@ -103,7 +103,10 @@ impl Pi05 {
             .get((cfg.vocab_size, vlm.width), "weight")?;
         let embed_tokens = Embedding::new(embeddings, vlm.width);
         let language_model = Decoder::load(vlm, None, lm)?;
-        let expert_decoder = Decoder::load(expert, Some(expert.width), expert_vb)?;
+        let mut expert_decoder = Decoder::load(expert, Some(expert.width), expert_vb)?;
+        // The expert runs its 50 rows ten times a chunk: its weights are repacked for AMX
+        // once here instead of at every call (a no-op for f32 weights or without AMX).
+        expert_decoder.prepack_for_amx();
 
         let w = expert.width;
         Ok(Self {
