@@ -220,9 +220,7 @@ fn activations_bf16(x: &[f32], m: usize, k: usize, kp: usize) -> Vec<bf16> {
                 let src = &x[(tile * TILE + row) * k..][..k];
                 for (step, part) in src.chunks(TILE_K).enumerate() {
                     let out = &mut dst[(step * TILE + row) * TILE_K..][..part.len()];
-                    for (o, &v) in out.iter_mut().zip(part) {
-                        *o = bf16::from_f32(v);
-                    }
+                    crate::matmul::round_into_bf16(part, out);
                 }
             }
         });

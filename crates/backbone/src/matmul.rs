@@ -429,12 +429,24 @@ pub fn to_bf16(x: &[f32]) -> Vec<bf16> {
     let mut out = vec![bf16::ZERO; x.len()];
     out.par_chunks_mut(CHUNK)
         .zip(x.par_chunks(CHUNK))
-        .for_each(|(o, i)| {
-            for (o, &i) in o.iter_mut().zip(i) {
-                *o = bf16::from_f32(i);
-            }
-        });
+        .for_each(|(o, i)| round_into_bf16(i, o));
     out
+}
+
+/// `dst[i] = bf16::from_f32(src[i])` bit for bit (nearest even; NaN stays NaN, made quiet),
+/// sixteen at a time where the CPU has AVX-512: the compiler's own version of the scalar
+/// rounding was ~5 % of the bf16 chunk.
+pub(crate) fn round_into_bf16(src: &[f32], dst: &mut [bf16]) {
+    assert_eq!(src.len(), dst.len(), "bf16 rounding of unequal lengths");
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F; the kernel stays within the equal lengths.
+        unsafe { avx512::round_into_bf16(src, dst) };
+        return;
+    }
+    for (o, &v) in dst.iter_mut().zip(src) {
+        *o = bf16::from_f32(v);
+    }
 }
 
 fn check(x: usize, w: usize, bias: Option<usize>, y: usize, m: usize, n: usize, k: usize) {
@@ -489,6 +501,35 @@ mod avx512 {
     use half::bf16;
 
     use super::{MR, NR};
+
+    /// See [`super::round_into_bf16`]: `(bits + 0x7fff + lsb) >> 16` is round-to-nearest-even
+    /// on the upper half (overflowing to ∞ as it should); NaNs keep their upper half with the
+    /// quiet bit set.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn round_into_bf16(src: &[f32], dst: &mut [bf16]) {
+        let len = src.len();
+        let (src, dst) = (src.as_ptr() as *const i32, dst.as_mut_ptr() as *mut i16);
+        let one = _mm512_set1_epi32(1);
+        let bias = _mm512_set1_epi32(0x7fff);
+        let magnitude = _mm512_set1_epi32(0x7fff_ffff);
+        let infinity = _mm512_set1_epi32(0x7f80_0000);
+        let quiet = _mm512_set1_epi32(0x40);
+        for i in (0..len).step_by(16) {
+            let mask: __mmask16 = if len - i >= 16 {
+                0xffff
+            } else {
+                ((1u32 << (len - i)) - 1) as u16
+            };
+            let bits = _mm512_maskz_loadu_epi32(mask, src.add(i));
+            let upper = _mm512_srli_epi32::<16>(bits);
+            let lsb = _mm512_and_si512(upper, one);
+            let rounded =
+                _mm512_srli_epi32::<16>(_mm512_add_epi32(_mm512_add_epi32(bits, bias), lsb));
+            let nan = _mm512_cmpgt_epu32_mask(_mm512_and_si512(bits, magnitude), infinity);
+            let out = _mm512_mask_blend_epi32(nan, rounded, _mm512_or_si512(upper, quiet));
+            _mm512_mask_cvtepi32_storeu_epi16(dst.add(i) as *mut _, mask, out);
+        }
+    }
 
     /// Sums each of four vectors' 16 lanes: `[Σa, Σb, Σc, Σd]`.
     #[inline]
@@ -904,6 +945,29 @@ mod tests {
                 .zip(&want)
                 .all(|(a, b)| a.to_bits() == b.to_bits());
             assert!(same, "prepacked ({m}, {n}, {k}) differs");
+        }
+    }
+
+    /// The vector rounding equals `half`'s scalar one on every kind of value: ties both
+    /// ways, sticky bits, the largest finite values (rounding up to ∞), ∞, NaNs with payloads,
+    /// denormals, zeros — and on a sweep of ordinary bit patterns, with a ragged tail.
+    #[test]
+    fn vector_bf16_rounding_equals_the_scalar_one() {
+        let mut bits: Vec<u32> = vec![
+            0x3f80_8000, 0x3f81_8000, 0x3f80_8001, 0x3f80_7fff, 0x7f7f_ffff, 0x7f7f_7fff,
+            0xff7f_ffff, 0x7f80_0000, 0xff80_0000, 0x7f80_0001, 0x7fc0_0000, 0xffff_ffff,
+            0x7fa0_1234, 0x0000_0001, 0x0000_8000, 0x0001_8000, 0x807f_ffff, 0x0000_0000,
+            0x8000_0000,
+        ];
+        bits.extend((0..100_003u32).map(|i| i.wrapping_mul(2_654_435_761)));
+        let src: Vec<f32> = bits.iter().map(|&b| f32::from_bits(b)).collect();
+        for len in [0, 1, 15, 16, 17, src.len()] {
+            let mut got = vec![bf16::ZERO; len];
+            round_into_bf16(&src[..len], &mut got);
+            for (g, &v) in got.iter().zip(&src) {
+                let want = bf16::from_f32(v);
+                assert_eq!(g.to_bits(), want.to_bits(), "{:#010x}", v.to_bits());
+            }
         }
     }
 
