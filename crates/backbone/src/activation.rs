@@ -9,6 +9,7 @@
 
 use candle_core::{CpuStorage, DType, Result, Storage, Tensor};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 const SQRT_2_OVER_PI: f32 = 0.797_884_6;
 const CUBIC: f32 = 0.044_715;
@@ -48,26 +49,34 @@ fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Option<R> {
 }
 
 fn map(like: &Tensor, x: &[f32], up: Option<&[f32]>) -> Result<Tensor> {
-    let mut out = vec![0.0f32; x.len()];
-    out.par_chunks_mut(CHUNK).enumerate().for_each(|(i, o)| {
-        let at = i * CHUNK;
-        let xs = &x[at..at + o.len()];
-        let us = up.map(|u| &u[at..at + o.len()]);
-        apply(xs, us, o);
-    });
+    // Every element is written once below, so the buffer is not zero-filled first (36 MB a
+    // prefix layer).
+    let mut out: Vec<f32> = Vec::with_capacity(x.len());
+    out.spare_capacity_mut()[..x.len()]
+        .par_chunks_mut(CHUNK)
+        .enumerate()
+        .for_each(|(i, o)| {
+            let at = i * CHUNK;
+            let xs = &x[at..at + o.len()];
+            let us = up.map(|u| &u[at..at + o.len()]);
+            apply(xs, us, o);
+        });
+    // SAFETY: the chunks cover all x.len() values and `apply` writes each of its chunk's.
+    unsafe { out.set_len(x.len()) };
     Tensor::from_vec(out, like.shape(), like.device())
 }
 
-fn apply(x: &[f32], up: Option<&[f32]>, out: &mut [f32]) {
+/// Writes every element of `out` (as long as x and up).
+fn apply(x: &[f32], up: Option<&[f32]>, out: &mut [MaybeUninit<f32>]) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") {
         // SAFETY: the CPU has AVX-512F; the kernel reads x/up and writes out within their
         // (equal) lengths.
-        unsafe { avx512::apply(x, up, out) };
+        unsafe { avx512::apply(x, up, out.as_mut_ptr().cast(), out.len()) };
         return;
     }
     for (i, (o, &v)) in out.iter_mut().zip(x).enumerate() {
-        *o = gelu_scalar(v) * up.map_or(1.0, |u| u[i]);
+        o.write(gelu_scalar(v) * up.map_or(1.0, |u| u[i]));
     }
 }
 
@@ -197,9 +206,9 @@ mod avx512 {
         }
     }
 
+    /// `out` must be valid for `len` writes; `x` (and `up`) hold at least `len` values.
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn apply(x: &[f32], up: Option<&[f32]>, out: &mut [f32]) {
-        let len = out.len();
+    pub unsafe fn apply(x: &[f32], up: Option<&[f32]>, out: *mut f32, len: usize) {
         let mut i = 0;
         while i < len {
             let mask = tail_mask(len - i);
@@ -208,7 +217,7 @@ mod avx512 {
                 Some(u) => _mm512_mul_ps(v, _mm512_maskz_loadu_ps(mask, u.as_ptr().add(i))),
                 None => v,
             };
-            _mm512_mask_storeu_ps(out.as_mut_ptr().add(i), mask, v);
+            _mm512_mask_storeu_ps(out.add(i), mask, v);
             i += 16;
         }
     }

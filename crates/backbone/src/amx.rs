@@ -118,12 +118,16 @@ impl TileConfig {
 /// `y (m × n) = bf16(x) (m × k) · wᵀ`, w (n × k) bf16 row-major, for columns `0..n/16·16`;
 /// the caller computes any remaining columns. Callers check [`available`] first.
 /// `prepacked`, when given, holds `w` already in B-tile order (built once with
-/// [`PackedWeights::new`]), which spares the per-call repacking.
-pub fn matmul_bf16(
+/// [`PackedWeights::new`]), which spares the per-call repacking. Every row of those columns
+/// is written before anything of y is read, so y may start uninitialised.
+///
+/// # Safety
+/// `y` must be valid for writes of m × n values that nothing else accesses during the call.
+pub unsafe fn matmul_bf16(
     x: &[f32],
     w: &[bf16],
     prepacked: Option<&PackedWeights>,
-    y: &mut [f32],
+    y: *mut f32,
     m: usize,
     n: usize,
     k: usize,
@@ -142,7 +146,7 @@ pub fn matmul_bf16(
     // Tasks of whole 32-column panels; enough of them to balance the threads.
     let tasks = (2 * rayon::current_num_threads()).max(1);
     let per_task = panels.div_ceil(tasks).div_ceil(2).max(1) * 2;
-    let out = SendPtr(y.as_mut_ptr());
+    let out = SendPtr(y);
     (0..panels.div_ceil(per_task))
         .into_par_iter()
         .for_each(|task| {

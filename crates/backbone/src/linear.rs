@@ -101,27 +101,29 @@ impl Linear {
         };
         let x = &x_all[x_start..x_end];
         let n = self.out_dim();
-        let mut y = vec![0.0f32; rows * n];
         let bias = self.bias_f32.as_deref();
+        // The kernels write every output before reading it: no zero-filling of the buffer.
+        let mut y: Vec<f32> = Vec::with_capacity(rows * n);
+        let out = matmul::Output::uninit(&mut y.spare_capacity_mut()[..rows * n]);
         match w_cpu {
             // Many rows (the prefix, the vision tower): the packed GEMM beats the dot products.
             CpuStorage::F32(w) if rows >= F32_PACKED_MIN_ROWS => {
-                matmul::matmul_f32_packed(x, &w[w_start..w_end], bias, &mut y, rows, n, in_dim)
+                matmul::f32_packed_into(x, &w[w_start..w_end], bias, out, rows, n, in_dim)
             }
             CpuStorage::F32(w) => {
-                matmul::matmul_f32(x, &w[w_start..w_end], bias, &mut y, rows, n, in_dim)
+                let backend = matmul::Backend::detect_f32();
+                matmul::f32_into(backend, x, &w[w_start..w_end], bias, out, rows, n, in_dim)
             }
             CpuStorage::BF16(w) => {
                 let w: &[bf16] = &w[w_start..w_end];
-                match &self.amx {
-                    Some(packed) => {
-                        matmul::matmul_bf16_prepacked(x, w, packed, bias, &mut y, rows, n, in_dim)
-                    }
-                    None => matmul::matmul_bf16(x, w, bias, &mut y, rows, n, in_dim),
-                }
+                let backend = matmul::bf16_backend(rows);
+                let packed = self.amx.as_deref();
+                matmul::bf16_into(backend, x, w, packed, bias, out, rows, n, in_dim)
             }
             _ => return Ok(None),
         }
+        // SAFETY: the kernel above wrote all rows × n values.
+        unsafe { y.set_len(rows * n) };
         Ok(Some(Tensor::from_vec(y, (rows, n), x2.device())?))
     }
 }

@@ -132,18 +132,39 @@ pub fn matmul_f32_with(
     n: usize,
     k: usize,
 ) {
-    check(x.len(), w.len(), bias.map(<[f32]>::len), y.len(), m, n, k);
-    for_each_column_block(y, n, k, 4, |out, n0, n1| {
-        // SAFETY: `out` is y, and this block writes only its own columns n0..n1.
-        unsafe {
-            match backend {
-                #[cfg(target_arch = "x86_64")]
-                Backend::Avx512 => avx512::block_f32(x, w, out, m, n, k, n0, n1),
-                _ => scalar_block(x, w, out, m, n, k, n0, n1, |v: &f32| *v),
+    f32_into(backend, x, w, bias, Output::from(y), m, n, k)
+}
+
+/// [`matmul_f32_with`] into an output that may start uninitialised.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn f32_into(
+    backend: Backend,
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    mut y: Output,
+    m: usize,
+    n: usize,
+    k: usize,
+) {
+    check(x.len(), w.len(), bias.map(<[f32]>::len), y.len, m, n, k);
+    if k == 0 {
+        y.zero();
+    } else {
+        for_each_column_block(y.ptr, n, k, 4, |out, n0, n1| {
+            // SAFETY: `out` is y, and this block writes only its own columns n0..n1.
+            unsafe {
+                match backend {
+                    #[cfg(target_arch = "x86_64")]
+                    Backend::Avx512 => avx512::block_f32(x, w, out, m, n, k, n0, n1),
+                    _ => scalar_block(x, w, out, m, n, k, n0, n1, |v: &f32| *v),
+                }
             }
-        }
-    });
-    add_bias(y, bias, n);
+        });
+    }
+    // SAFETY: the first K-slice of every tile stores (not adds) its sums, so with k > 0 every
+    // element was written; with k = 0 all were zeroed.
+    add_bias(unsafe { y.written() }, bias, n);
 }
 
 /// `y (m × n) = x (m × k) · wᵀ (+ bias)` through the `gemm` crate's packed kernels — the
@@ -159,24 +180,42 @@ pub fn matmul_f32_packed(
     n: usize,
     k: usize,
 ) {
-    check(x.len(), w.len(), bias.map(<[f32]>::len), y.len(), m, n, k);
+    f32_packed_into(x, w, bias, Output::from(y), m, n, k)
+}
+
+/// [`matmul_f32_packed`] into an output that may start uninitialised.
+pub(crate) fn f32_packed_into(
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    mut y: Output,
+    m: usize,
+    n: usize,
+    k: usize,
+) {
+    check(x.len(), w.len(), bias.map(<[f32]>::len), y.len, m, n, k);
     if m == 0 || n == 0 {
         return;
     }
-    // y is m × n row-major, x is m × k row-major, and wᵀ is k × n with element (p, j) at
-    // w[j·k + p] (row stride 1, column stride k).
-    // SAFETY: the strides describe exactly the buffers whose lengths `check` verified.
-    unsafe {
-        gemm_strided(
-            (m, n, k),
-            Strided::row_major(y.as_mut_ptr(), n),
-            Strided::row_major(x.as_ptr(), k),
-            Strided::column_major(w.as_ptr(), k),
-            false,
-            true,
-        );
+    if k == 0 {
+        y.zero();
+    } else {
+        // y is m × n row-major, x is m × k row-major, and wᵀ is k × n with element (p, j) at
+        // w[j·k + p] (row stride 1, column stride k). Not accumulating, gemm never reads y.
+        // SAFETY: the strides describe exactly the buffers whose lengths `check` verified.
+        unsafe {
+            gemm_strided(
+                (m, n, k),
+                Strided::row_major(y.ptr, n),
+                Strided::row_major(x.as_ptr(), k),
+                Strided::column_major(w.as_ptr(), k),
+                false,
+                true,
+            );
+        }
     }
-    add_bias(y, bias, n);
+    // SAFETY: gemm wrote all of y (or it was zeroed).
+    add_bias(unsafe { y.written() }, bias, n);
 }
 
 /// A matrix operand given by its first element and its row and column strides (elements).
@@ -252,14 +291,14 @@ pub(crate) unsafe fn gemm_strided(
 /// Splits y's columns (weight rows) into L2-sized blocks of `weight_bytes`-wide elements and
 /// runs `block(y_ptr, n0, n1)` for each on rayon's pool.
 fn for_each_column_block(
-    y: &mut [f32],
+    y: *mut f32,
     n: usize,
     k: usize,
     weight_bytes: usize,
     block: impl Fn(*mut f32, usize, usize) + Sync,
 ) {
     let rows = block_rows(n, k, weight_bytes);
-    let out = SendPtr(y.as_mut_ptr());
+    let out = SendPtr(y);
     (0..n.div_ceil(rows)).into_par_iter().for_each(|index| {
         // Moves the whole SendPtr into the closure (a bare field capture would not be Send).
         let out = out;
@@ -283,11 +322,16 @@ pub fn matmul_bf16(
     n: usize,
     k: usize,
 ) {
-    let backend = match Backend::detect_bf16() {
+    bf16_into(bf16_backend(m), x, w, None, bias, Output::from(y), m, n, k)
+}
+
+/// The bf16 kernel for a call of `m` rows: AMX from [`AMX_MIN_ROWS`] rows on where the CPU has
+/// it, else the vector kernel.
+pub(crate) fn bf16_backend(m: usize) -> Backend {
+    match Backend::detect_bf16() {
         Backend::Amx if m < AMX_MIN_ROWS => Backend::detect_bf16_vector(),
         backend => backend,
-    };
-    matmul_bf16_with(backend, x, w, bias, y, m, n, k)
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -301,30 +345,95 @@ pub fn matmul_bf16_with(
     n: usize,
     k: usize,
 ) {
-    check(x.len(), w.len(), bias.map(<[f32]>::len), y.len(), m, n, k);
+    bf16_into(backend, x, w, None, bias, Output::from(y), m, n, k)
+}
+
+/// [`matmul_bf16_with`] into an output that may start uninitialised; `prepacked` (the same
+/// weights in tile order) is used where the call runs on AMX.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn bf16_into(
+    backend: Backend,
+    x: &[f32],
+    w: &[bf16],
+    prepacked: Option<&AmxWeights>,
+    bias: Option<&[f32]>,
+    mut y: Output,
+    m: usize,
+    n: usize,
+    k: usize,
+) {
+    check(x.len(), w.len(), bias.map(<[f32]>::len), y.len, m, n, k);
     // Asked for tiles the machine does not lend: the vector kernel computes the same sums.
     let backend = match backend {
         Backend::Amx if !amx_available() => Backend::detect_bf16_vector(),
         backend => backend,
     };
-    #[cfg(target_arch = "x86_64")]
-    if backend == Backend::Amx {
-        amx_with_leftover_columns(x, w, None, y, m, n, k);
-        add_bias(y, bias, n);
-        return;
-    }
-    let xb = to_bf16(x);
-    for_each_column_block(y, n, k, 2, |out, n0, n1| {
-        // SAFETY: `out` is y, and this block writes only its own columns n0..n1.
-        unsafe {
-            match backend {
-                #[cfg(target_arch = "x86_64")]
-                Backend::Avx512 => avx512::block_bf16(&xb, w, out, m, n, k, n0, n1),
-                _ => scalar_block(&xb, w, out, m, n, k, n0, n1, |v: &bf16| v.to_f32()),
-            }
+    if m == 0 || n == 0 || k == 0 {
+        y.zero();
+    } else {
+        #[cfg(target_arch = "x86_64")]
+        if backend == Backend::Amx {
+            let prepacked = prepacked.map(|p| &p.packed);
+            amx_with_leftover_columns(x, w, prepacked, &mut y, m, n, k);
+            // SAFETY: the tiles store every row of the first n/16·16 columns on their first
+            // K-chunk, and the leftover columns are copied in.
+            add_bias(unsafe { y.written() }, bias, n);
+            return;
         }
-    });
-    add_bias(y, bias, n);
+        let xb = to_bf16(x);
+        for_each_column_block(y.ptr, n, k, 2, |out, n0, n1| {
+            // SAFETY: `out` is y, and this block writes only its own columns n0..n1.
+            unsafe {
+                match backend {
+                    #[cfg(target_arch = "x86_64")]
+                    Backend::Avx512 => avx512::block_bf16(&xb, w, out, m, n, k, n0, n1),
+                    _ => scalar_block(&xb, w, out, m, n, k, n0, n1, |v: &bf16| v.to_f32()),
+                }
+            }
+        });
+    }
+    // SAFETY: as in `f32_into`, the first K-slice of every tile stores its sums.
+    add_bias(unsafe { y.written() }, bias, n);
+}
+
+/// The output of one kernel call: `len` values that the kernel writes, each before it is
+/// read, so that a fresh buffer needs no zero-filling first (which cost ~5 % of the bf16
+/// chunk: the linear layers' outputs are hundreds of megabytes a prefix pass).
+pub(crate) struct Output<'a> {
+    ptr: *mut f32,
+    len: usize,
+    _buffer: std::marker::PhantomData<&'a mut [std::mem::MaybeUninit<f32>]>,
+}
+
+impl<'a> Output<'a> {
+    pub(crate) fn uninit(y: &'a mut [std::mem::MaybeUninit<f32>]) -> Self {
+        Self {
+            ptr: y.as_mut_ptr().cast(),
+            len: y.len(),
+            _buffer: std::marker::PhantomData,
+        }
+    }
+
+    fn zero(&mut self) {
+        // SAFETY: ptr is valid for len writes; 0u32 bits are 0.0f32.
+        unsafe { std::ptr::write_bytes(self.ptr, 0, self.len) };
+    }
+
+    /// # Safety
+    /// Every one of the `len` values has been written.
+    unsafe fn written(self) -> &'a mut [f32] {
+        std::slice::from_raw_parts_mut(self.ptr, self.len)
+    }
+}
+
+impl<'a> From<&'a mut [f32]> for Output<'a> {
+    fn from(y: &'a mut [f32]) -> Self {
+        Self {
+            ptr: y.as_mut_ptr(),
+            len: y.len(),
+            _buffer: std::marker::PhantomData,
+        }
+    }
 }
 
 /// bf16 weights repacked once into AMX tile order, for a layer that runs many times with few
@@ -368,15 +477,17 @@ pub fn matmul_bf16_prepacked(
     n: usize,
     k: usize,
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if m >= AMX_MIN_ROWS && amx_available() {
-        check(x.len(), w.len(), bias.map(<[f32]>::len), y.len(), m, n, k);
-        amx_with_leftover_columns(x, w, Some(&packed.packed), y, m, n, k);
-        add_bias(y, bias, n);
-        return;
-    }
-    let _ = packed;
-    matmul_bf16(x, w, bias, y, m, n, k)
+    bf16_into(
+        bf16_backend(m),
+        x,
+        w,
+        Some(packed),
+        bias,
+        Output::from(y),
+        m,
+        n,
+        k,
+    )
 }
 
 fn amx_available() -> bool {
@@ -393,16 +504,13 @@ fn amx_with_leftover_columns(
     x: &[f32],
     w: &[bf16],
     prepacked: Option<&crate::amx::PackedWeights>,
-    y: &mut [f32],
+    y: &mut Output,
     m: usize,
     n: usize,
     k: usize,
 ) {
-    if m == 0 || n == 0 || k == 0 {
-        y.fill(0.0);
-        return;
-    }
-    crate::amx::matmul_bf16(x, w, prepacked, y, m, n, k);
+    // SAFETY: y.ptr is valid for the m × n writes (checked by the caller) and ours alone.
+    unsafe { crate::amx::matmul_bf16(x, w, prepacked, y.ptr, m, n, k) };
     let covered = n / 16 * 16;
     if covered < n {
         let rest = n - covered;
@@ -417,8 +525,11 @@ fn amx_with_leftover_columns(
             rest,
             k,
         );
-        for (row, part) in y.chunks_exact_mut(n).zip(y_rest.chunks_exact(rest)) {
-            row[covered..].copy_from_slice(part);
+        for (i, part) in y_rest.chunks_exact(rest).enumerate() {
+            // SAFETY: row i's columns covered..n lie inside y (m × n), apart from y_rest.
+            unsafe {
+                std::ptr::copy_nonoverlapping(part.as_ptr(), y.ptr.add(i * n + covered), rest)
+            };
         }
     }
 }
@@ -954,9 +1065,24 @@ mod tests {
     #[test]
     fn vector_bf16_rounding_equals_the_scalar_one() {
         let mut bits: Vec<u32> = vec![
-            0x3f80_8000, 0x3f81_8000, 0x3f80_8001, 0x3f80_7fff, 0x7f7f_ffff, 0x7f7f_7fff,
-            0xff7f_ffff, 0x7f80_0000, 0xff80_0000, 0x7f80_0001, 0x7fc0_0000, 0xffff_ffff,
-            0x7fa0_1234, 0x0000_0001, 0x0000_8000, 0x0001_8000, 0x807f_ffff, 0x0000_0000,
+            0x3f80_8000,
+            0x3f81_8000,
+            0x3f80_8001,
+            0x3f80_7fff,
+            0x7f7f_ffff,
+            0x7f7f_7fff,
+            0xff7f_ffff,
+            0x7f80_0000,
+            0xff80_0000,
+            0x7f80_0001,
+            0x7fc0_0000,
+            0xffff_ffff,
+            0x7fa0_1234,
+            0x0000_0001,
+            0x0000_8000,
+            0x0001_8000,
+            0x807f_ffff,
+            0x0000_0000,
             0x8000_0000,
         ];
         bits.extend((0..100_003u32).map(|i| i.wrapping_mul(2_654_435_761)));
@@ -968,6 +1094,38 @@ mod tests {
                 let want = bf16::from_f32(v);
                 assert_eq!(g.to_bits(), want.to_bits(), "{:#010x}", v.to_bits());
             }
+        }
+    }
+
+    /// An empty K gives zeros (plus the bias) from every entry point: the kernels' K loops
+    /// write nothing then, so the output (NaN here, uninitialised in the linear layers) must
+    /// be zeroed explicitly.
+    #[test]
+    fn an_empty_k_gives_the_bias() {
+        let (m, n) = (20, 37);
+        let bias = values(n, 3);
+        let want: Vec<f32> = (0..m * n).map(|i| bias[i % n]).collect();
+        let w: Vec<bf16> = Vec::new();
+        let mut runs: Vec<(&str, Vec<f32>)> = Vec::new();
+        for backend in [Backend::Scalar, Backend::detect_f32()] {
+            let mut y = vec![f32::NAN; m * n];
+            matmul_f32_with(backend, &[], &[], Some(&bias), &mut y, m, n, 0);
+            runs.push(("f32", y));
+        }
+        let mut y = vec![f32::NAN; m * n];
+        matmul_f32_packed(&[], &[], Some(&bias), &mut y, m, n, 0);
+        runs.push(("f32 packed", y));
+        for backend in [
+            Backend::Scalar,
+            Backend::detect_bf16_vector(),
+            Backend::detect_bf16(),
+        ] {
+            let mut y = vec![f32::NAN; m * n];
+            matmul_bf16_with(backend, &[], &w, Some(&bias), &mut y, m, n, 0);
+            runs.push(("bf16", y));
+        }
+        for (name, y) in runs {
+            assert_eq!(y, want, "{name}");
         }
     }
 
