@@ -9,7 +9,7 @@
 //! GEMMs (the `gemm` crate, as candle's matmul), so results agree with the tensor-op form to
 //! rounding.
 
-use candle_core::{bail, CpuStorage, Layout, Result, Storage, StorageRef, Tensor};
+use candle_core::{bail, CpuStorage, DType, Layout, Result, Storage, StorageRef, Tensor};
 use rayon::prelude::*;
 
 use crate::activation::softmax_rows_scaled;
@@ -33,6 +33,10 @@ pub(crate) fn attend(
         ..
     } = shape;
     let total = shape.keys.iter().sum::<usize>();
+    if queries == 0 || head_dim == 0 {
+        // Nothing to attend with (and no rows to split into tasks).
+        return Tensor::zeros((batch, queries, heads * head_dim), DType::F32, q.device());
+    }
 
     let q = q.contiguous()?;
     let keys = contiguous(blocks.iter().map(|b| &b.k))?;
@@ -342,6 +346,13 @@ mod tests {
         for (i, v) in got.iter().enumerate() {
             assert!((v - mean[i % d]).abs() < 1e-6);
         }
+    }
+
+    #[test]
+    fn no_queries_give_an_empty_output() {
+        let q = rand(&[1, 8, 0, 16], 1);
+        let out = super::attend(&q, &[&block(1, 1, 5, 16, 2)], 1.0, Ok).unwrap();
+        assert_eq!(out.dims(), [1, 0, 128]);
     }
 
     #[test]
