@@ -7,7 +7,7 @@
 //! not cancel for negative x, sixteen lanes at a time with an exp accurate to about one ulp.
 //! The softmax uses the same exp, fused with the attention's score scaling.
 
-use candle_core::{CpuStorage, DType, Result, Storage, Tensor};
+use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 use std::mem::MaybeUninit;
 
@@ -37,15 +37,8 @@ pub fn gelu_tanh_mul(gate: &Tensor, up: &Tensor) -> Result<Tensor> {
 /// Runs `f` on the values of a contiguous f32 CPU tensor, in place (no copy); `None` for
 /// any other tensor.
 fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Option<R> {
-    if !t.device().is_cpu() || t.dtype() != DType::F32 {
-        return None;
-    }
-    let (storage, layout) = t.storage_and_layout();
-    let Storage::Cpu(CpuStorage::F32(all)) = &*storage else {
-        return None;
-    };
-    let (start, end) = layout.contiguous_offsets()?;
-    Some(f(&all[start..end]))
+    let guard = t.storage_and_layout();
+    crate::host::f32_values(&guard, "activations").ok().map(f)
 }
 
 fn map(like: &Tensor, x: &[f32], up: Option<&[f32]>) -> Result<Tensor> {

@@ -9,11 +9,12 @@
 //! GEMMs (the `gemm` crate, as candle's matmul), so results agree with the tensor-op form to
 //! rounding.
 
-use candle_core::{bail, CpuStorage, DType, Layout, Result, Storage, StorageRef, Tensor};
+use candle_core::{bail, DType, Result, Tensor};
 use rayon::prelude::*;
 
 use crate::activation::softmax_rows_scaled;
 use crate::attention::KvBlock;
+use crate::host::f32_values;
 use crate::matmul::{gemm_strided, threads, Strided};
 
 /// `q` (B, heads, Lq, D) over `blocks` (keys and values (B or 1, kv_heads, T, D)), all f32
@@ -232,15 +233,6 @@ impl Shape {
 
 fn contiguous<'a>(tensors: impl Iterator<Item = &'a Tensor>) -> Result<Vec<Tensor>> {
     tensors.map(Tensor::contiguous).collect()
-}
-
-/// The values of a contiguous f32 CPU tensor, borrowed from its storage.
-fn f32_values<'a>(guard: &'a (StorageRef<'_>, &Layout), what: &str) -> Result<&'a [f32]> {
-    let (storage, layout) = guard;
-    match (&**storage, layout.contiguous_offsets()) {
-        (Storage::Cpu(CpuStorage::F32(all)), Some((start, end))) => Ok(&all[start..end]),
-        _ => bail!("{what} are not a contiguous f32 CPU tensor"),
-    }
 }
 
 #[cfg(test)]

@@ -15,6 +15,7 @@ mod amx;
 pub mod attention;
 mod attention_cpu;
 pub mod gemma;
+mod host;
 pub mod linear;
 pub mod matmul;
 pub mod memory;

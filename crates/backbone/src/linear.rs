@@ -93,13 +93,10 @@ impl Linear {
             return Ok(None);
         };
         let x2 = x2.contiguous()?;
-        let (x_storage, x_layout) = x2.storage_and_layout();
-        let (Storage::Cpu(CpuStorage::F32(x_all)), Some((x_start, x_end))) =
-            (&*x_storage, x_layout.contiguous_offsets())
-        else {
+        let x_guard = x2.storage_and_layout();
+        let Ok(x) = crate::host::f32_values(&x_guard, "activations") else {
             return Ok(None);
         };
-        let x = &x_all[x_start..x_end];
         let n = self.out_dim();
         let bias = self.bias_f32.as_deref();
         // The kernels write every output before reading it: no zero-filling of the buffer.
