@@ -823,9 +823,39 @@ mod avx512 {
         store_tile::<R, C>(&acc, y, ldy, add);
     }
 
-    /// Output columns n0..n1 (weight rows) of every activation row. K is cut into slices of
-    /// `kc` so that an activation tile stays in L1 while the block's weight rows (in L2) pass
-    /// it; each slice's sums are added to y.
+    /// The blocking both element types share: output columns n0..n1 (weight rows) of every
+    /// activation row, K cut into slices of `kc` so that an activation tile stays in L1 while
+    /// the block's weight rows (in L2) pass it; the first slice stores its sums, the others
+    /// add theirs. A macro rather than a function taking the tile kernel, because the closure
+    /// version measured ~20 % slower (the kernel call is no longer inlined per tile shape).
+    macro_rules! for_each_tile {
+        ($kernel:ident, $x:expr, $w:expr, $y:expr, $m:expr, $n:expr, $k:expr, $n0:expr, $n1:expr, $kc:expr) => {{
+            let (x, w, y, m, n, k, kc) = ($x, $w, $y, $m, $n, $k, $kc);
+            for k0 in (0..k).step_by(kc) {
+                let kl = kc.min(k - k0);
+                for i in (0..m).step_by(MR) {
+                    let r = MR.min(m - i);
+                    for j in ($n0..$n1).step_by(NR) {
+                        let c = NR.min($n1 - j);
+                        dispatch_tile!(
+                            $kernel,
+                            r,
+                            c,
+                            x.add(i * k + k0),
+                            w.add(j * k + k0),
+                            y.add(i * n + j),
+                            kl,
+                            k,
+                            n,
+                            k0 > 0
+                        );
+                    }
+                }
+            }
+        }};
+    }
+
+    /// Output columns n0..n1 (weight rows) of every activation row, f32 weights.
     #[allow(clippy::too_many_arguments)]
     pub unsafe fn block_f32(
         x: &[f32],
@@ -838,30 +868,10 @@ mod avx512 {
         n1: usize,
     ) {
         let (x, w) = (x.as_ptr(), w.as_ptr());
-        let kc = super::KC_BYTES / 4;
-        for k0 in (0..k).step_by(kc) {
-            let kl = kc.min(k - k0);
-            for i in (0..m).step_by(MR) {
-                let r = MR.min(m - i);
-                for j in (n0..n1).step_by(NR) {
-                    let c = NR.min(n1 - j);
-                    dispatch_tile!(
-                        tile_f32,
-                        r,
-                        c,
-                        x.add(i * k + k0),
-                        w.add(j * k + k0),
-                        y.add(i * n + j),
-                        kl,
-                        k,
-                        n,
-                        k0 > 0
-                    );
-                }
-            }
-        }
+        for_each_tile!(tile_f32, x, w, y, m, n, k, n0, n1, super::KC_BYTES / 4);
     }
 
+    /// The same for bf16 weights (activations already rounded to bf16).
     #[allow(clippy::too_many_arguments)]
     pub unsafe fn block_bf16(
         x: &[bf16],
@@ -874,28 +884,7 @@ mod avx512 {
         n1: usize,
     ) {
         let (x, w) = (x.as_ptr() as *const u16, w.as_ptr() as *const u16);
-        let kc = super::KC_BYTES / 2;
-        for k0 in (0..k).step_by(kc) {
-            let kl = kc.min(k - k0);
-            for i in (0..m).step_by(MR) {
-                let r = MR.min(m - i);
-                for j in (n0..n1).step_by(NR) {
-                    let c = NR.min(n1 - j);
-                    dispatch_tile!(
-                        tile_bf16,
-                        r,
-                        c,
-                        x.add(i * k + k0),
-                        w.add(j * k + k0),
-                        y.add(i * n + j),
-                        kl,
-                        k,
-                        n,
-                        k0 > 0
-                    );
-                }
-            }
-        }
+        for_each_tile!(tile_bf16, x, w, y, m, n, k, n0, n1, super::KC_BYTES / 2);
     }
 }
 
