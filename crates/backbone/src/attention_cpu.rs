@@ -9,7 +9,7 @@
 //! GEMMs (the `gemm` crate, as candle's matmul), so results agree with the tensor-op form to
 //! rounding.
 
-use candle_core::{bail, DType, Result, Tensor};
+use candle_core::{bail, DType, Layout, Result, StorageRef, Tensor};
 use rayon::prelude::*;
 
 use crate::activation::softmax_rows_scaled;
@@ -49,19 +49,12 @@ pub(crate) fn attend(
         let q_guard = q.storage_and_layout();
         let q_all = f32_values(&q_guard, "queries")?;
         let guards: Vec<_> = keys.iter().map(Tensor::storage_and_layout).collect();
-        let k_all = guards
-            .iter()
-            .map(|g| f32_values(g, "keys"))
-            .collect::<Result<Vec<_>>>()?;
+        let k_all = all_f32_values(&guards, "keys")?;
         shape.for_each_unit(&mut probs, total, |unit, scores, parallel| {
             let rows = shape.unit_rows();
             let q_rows = &q_all[unit * rows * head_dim..(unit + 1) * rows * head_dim];
-            let mut column = 0;
-            for (block, (keys, &len)) in k_all.iter().zip(&shape.keys).enumerate() {
-                if len == 0 {
-                    continue;
-                }
-                let k = shape.block_of(keys, block, unit);
+            for (block, column, len) in shape.columns() {
+                let k = shape.block_of(k_all[block], block, unit);
                 // SAFETY: the scores of this unit are rows × total, and this block's columns
                 // column..column + len lie inside them; q rows are rows × head_dim, k is
                 // len × head_dim read transposed; `scores` belongs to this task alone.
@@ -75,7 +68,6 @@ pub(crate) fn attend(
                         parallel,
                     );
                 }
-                column += len;
             }
         });
     }
@@ -97,19 +89,12 @@ pub(crate) fn attend(
         let p_guard = probs.storage_and_layout();
         let p_all = f32_values(&p_guard, "attention probabilities")?;
         let guards: Vec<_> = values.iter().map(Tensor::storage_and_layout).collect();
-        let v_all = guards
-            .iter()
-            .map(|g| f32_values(g, "values"))
-            .collect::<Result<Vec<_>>>()?;
+        let v_all = all_f32_values(&guards, "values")?;
         shape.for_each_unit(&mut stacked, head_dim, |unit, out, parallel| {
             let rows = shape.unit_rows();
             let p_rows = &p_all[unit * rows * total..(unit + 1) * rows * total];
-            let mut column = 0;
-            for (block, (values, &len)) in v_all.iter().zip(&shape.keys).enumerate() {
-                if len == 0 {
-                    continue;
-                }
-                let v = shape.block_of(values, block, unit);
+            for (block, column, len) in shape.columns() {
+                let v = shape.block_of(v_all[block], block, unit);
                 // SAFETY: out is rows × head_dim (zeroed, so every block accumulates); the
                 // probabilities' columns column..column + len of rows × total, and v is
                 // len × head_dim; `out` is this task's alone.
@@ -123,7 +108,6 @@ pub(crate) fn attend(
                         parallel,
                     );
                 }
-                column += len;
             }
         });
     }
@@ -194,6 +178,19 @@ impl Shape {
         })
     }
 
+    /// `(block, first column, keys)` of every non-empty block, in key order.
+    fn columns(&self) -> impl Iterator<Item = (usize, usize, usize)> + '_ {
+        let mut start = 0;
+        self.keys
+            .iter()
+            .enumerate()
+            .filter_map(move |(block, &len)| {
+                let column = start;
+                start += len;
+                (len > 0).then_some((block, column, len))
+            })
+    }
+
     /// Query rows per unit: the query heads sharing one key/value head, stacked.
     fn unit_rows(&self) -> usize {
         self.heads / self.kv_heads * self.queries
@@ -229,6 +226,14 @@ impl Shape {
                 .for_each(|(unit, rows)| task(unit, rows, true));
         }
     }
+}
+
+/// The values of each tensor behind `guards` (see [`f32_values`]).
+fn all_f32_values<'a>(
+    guards: &'a [(StorageRef<'_>, &Layout)],
+    what: &str,
+) -> Result<Vec<&'a [f32]>> {
+    guards.iter().map(|g| f32_values(g, what)).collect()
 }
 
 fn contiguous<'a>(tensors: impl Iterator<Item = &'a Tensor>) -> Result<Vec<Tensor>> {
