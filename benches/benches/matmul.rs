@@ -9,8 +9,9 @@
 
 use candle_core::{DType, Device, Tensor};
 use half::bf16;
-use vla_backbone::matmul::{self, Backend};
 use vla_benches::{report, runs, time_ms};
+use vla_kernels::matmul;
+use vla_kernels::Backend;
 
 fn values(len: usize, seed: u32) -> Vec<f32> {
     let mut s = seed.wrapping_mul(2_654_435_761) | 1;
@@ -47,7 +48,7 @@ fn main() {
     let n_runs = runs(5);
     println!(
         "threads {} · f32 kernel {:?} · bf16 kernel {:?}",
-        matmul::threads(),
+        vla_kernels::dispatch::threads(),
         Backend::detect_f32(),
         Backend::detect_bf16()
     );

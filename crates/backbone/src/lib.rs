@@ -6,19 +6,17 @@
 //! decoder layers that attend to an external key/value block (the action expert reading the
 //! prefix cache), and adaptive RMSNorm with gated residuals in the same layer type.
 //!
+//! The CPU kernels these layers run on live in `vla-kernels`; this crate wraps them for
+//! candle tensors and falls back to candle's own ops on other devices.
+//!
 //! Each file mirrors a part of the checkpoint: constructors take a `VarBuilder` positioned at the
 //! module's prefix, so `vb.pp("self_attn").pp("q_proj")` reads `…self_attn.q_proj.weight`.
 
 pub mod activation;
-#[cfg(target_arch = "x86_64")]
-mod amx;
 pub mod attention;
-mod attention_cpu;
 pub mod gemma;
 mod host;
 pub mod linear;
-pub mod matmul;
-pub mod memory;
 pub mod norm;
 pub mod rope;
 pub mod siglip;
@@ -26,3 +24,8 @@ pub mod siglip;
 pub use attention::{AttentionObserver, KvBlock, NoObserver};
 pub use gemma::{Decoder, DecoderLayer, GemmaConfig};
 pub use siglip::{SiglipConfig, VisionTower};
+
+/// The CPU kernel the linear layers run on this machine and the threads they use, for reports.
+pub use vla_kernels::dispatch::{kernel_name, threads};
+/// Call once at start-up for the engine's speed on glibc (see its docs).
+pub use vla_kernels::memory::{advise_huge_pages, retain_freed_buffers};

@@ -3,7 +3,8 @@ use candle_nn::VarBuilder;
 use half::bf16;
 use std::sync::Arc;
 
-use crate::matmul;
+use vla_kernels::matmul;
+use vla_kernels::{Backend, Output};
 
 /// From this many rows on, f32 layers use the `gemm` crate's packed kernels instead of ours.
 const F32_PACKED_MIN_ROWS: usize = 64;
@@ -12,7 +13,7 @@ const F32_PACKED_MIN_ROWS: usize = 64;
 ///
 /// The input is folded to two dimensions so that one GEMM covers every token of every batch
 /// row. On the CPU, f32 and bf16 weights go through the kernels of
-/// [`crate::matmul`], reading the weight in its stored (out × in) layout with no copy or
+/// `vla_kernels::matmul`, reading the weight in its stored (out × in) layout with no copy or
 /// conversion; bf16 weights multiply activations rounded to bf16 with f32 accumulation.
 /// Other devices and dtypes use candle's matmul.
 #[derive(Debug, Clone)]
@@ -101,19 +102,19 @@ impl Linear {
         let bias = self.bias_f32.as_deref();
         // The kernels write every output before reading it: no zero-filling of the buffer.
         let mut y: Vec<f32> = Vec::with_capacity(rows * n);
-        let out = matmul::Output::uninit(&mut y.spare_capacity_mut()[..rows * n]);
+        let out = Output::uninit(&mut y.spare_capacity_mut()[..rows * n]);
         match w_cpu {
             // Many rows (the prefix, the vision tower): the packed GEMM beats the dot products.
             CpuStorage::F32(w) if rows >= F32_PACKED_MIN_ROWS => {
                 matmul::f32_packed_into(x, &w[w_start..w_end], bias, out, rows, n, in_dim)
             }
             CpuStorage::F32(w) => {
-                let backend = matmul::Backend::detect_f32();
+                let backend = Backend::detect_f32();
                 matmul::f32_into(backend, x, &w[w_start..w_end], bias, out, rows, n, in_dim)
             }
             CpuStorage::BF16(w) => {
                 let w: &[bf16] = &w[w_start..w_end];
-                let backend = matmul::bf16_backend(rows);
+                let backend = Backend::for_bf16_rows(rows);
                 let packed = self.amx.as_deref();
                 matmul::bf16_into(backend, x, w, packed, bias, out, rows, n, in_dim)
             }

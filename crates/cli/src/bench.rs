@@ -291,8 +291,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let capture_work_pct = col(&|r| 100.0 * r.capture_work / (r.prefix + r.denoise_off));
     let horizons: Vec<usize> = runs.iter().map(|r| r.horizon_value).collect();
     let ckpt_bytes = checkpoint_bytes(&dir);
-    let threads = vla_backbone::matmul::threads();
-    let kernel = vla_backbone::matmul::kernel_name(args.precision == Precision::Bf16);
+    let threads = vla_backbone::threads();
+    let kernel = vla_backbone::kernel_name(args.precision == Precision::Bf16);
 
     if args.json {
         let out = json!({

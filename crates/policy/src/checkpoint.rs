@@ -236,10 +236,7 @@ fn convert<T: Send, const N: usize>(bytes: &[u8], decode: impl Fn([u8; N]) -> T 
     const CHUNK: usize = 1 << 16;
     let len = bytes.len() / N;
     let mut out: Vec<T> = Vec::with_capacity(len);
-    vla_backbone::memory::advise_huge_pages(
-        out.as_ptr() as *const u8,
-        len * std::mem::size_of::<T>(),
-    );
+    vla_backbone::advise_huge_pages(out.as_ptr() as *const u8, len * std::mem::size_of::<T>());
     out.spare_capacity_mut()[..len]
         .par_chunks_mut(CHUNK)
         .zip(bytes.par_chunks(CHUNK * N))

@@ -31,7 +31,7 @@ pub mod robot;
 pub use robot::{Observation, RobotChunk, RobotPolicy};
 
 /// Call once at start-up for the engine's speed on glibc (see its docs).
-pub use vla_backbone::memory::retain_freed_buffers;
+pub use vla_backbone::retain_freed_buffers;
 
 /// The tensor device type, re-exported so a controller needs no direct candle dependency.
 pub use candle_core::Device;

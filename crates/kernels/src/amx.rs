@@ -25,7 +25,7 @@ use std::sync::OnceLock;
 use half::bf16;
 use rayon::prelude::*;
 
-use crate::matmul::SendPtr;
+use crate::output::SendPtr;
 
 /// Rows (and f32 columns) of one tile.
 const TILE: usize = 16;
@@ -224,7 +224,7 @@ fn activations_bf16(x: &[f32], m: usize, k: usize, kp: usize) -> Vec<bf16> {
                 let src = &x[(tile * TILE + row) * k..][..k];
                 for (step, part) in src.chunks(TILE_K).enumerate() {
                     let out = &mut dst[(step * TILE + row) * TILE_K..][..part.len()];
-                    crate::matmul::round_into_bf16(part, out);
+                    crate::bf16::round_into_bf16(part, out);
                 }
             }
         });

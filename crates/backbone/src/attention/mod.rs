@@ -1,4 +1,8 @@
-//! Scaled dot-product attention over one or more key/value blocks, with grouped query heads.
+//! Scaled dot-product attention over one or more key/value blocks, with grouped query heads:
+//!
+//! `attend(Q, [(K₁, V₁), …]) = softmax(scale · Q [K₁; K₂; …]ᵀ) · [V₁; V₂; …]`,
+//! query head `h` reading key/value head `h / (heads / kv_heads)`, the probabilities shown
+//! to (and replaceable by) the caller between the softmax and the product with the values.
 //!
 //! Keys are kept as separate blocks instead of one concatenated tensor so that the action
 //! expert can read the prefix cache in place at every denoising step; the probabilities are
@@ -6,6 +10,8 @@
 //! concatenation would give.
 
 use candle_core::{DType, Result, Tensor};
+
+mod cpu;
 
 /// Keys and values of one block of tokens, each (B, kv_heads, T, head_dim), RoPE applied to keys.
 #[derive(Debug, Clone)]
@@ -53,7 +59,7 @@ pub fn attend(
 ) -> Result<Tensor> {
     let on_cpu_f32 = |t: &Tensor| t.device().is_cpu() && t.dtype() == DType::F32;
     if on_cpu_f32(q) && blocks.iter().all(|b| on_cpu_f32(&b.k) && on_cpu_f32(&b.v)) {
-        return crate::attention_cpu::attend(q, blocks, scale, edit_probs);
+        return cpu::attend(q, blocks, scale, edit_probs);
     }
     attend_with_tensor_ops(q, blocks, scale, edit_probs)
 }

@@ -1,0 +1,254 @@
+//! The AVX-512 dot-product tiles: an R × C tile (R ≤ MR activation rows, C ≤ NR weight
+//! rows) of full-K dot products, f32 FMAs or AVX512-BF16 `vdpbf16ps`, reduced horizontally
+//! once at the end of K.
+
+use std::arch::x86_64::*;
+
+use half::bf16;
+
+use super::tiling::{KC_BYTES, MR, NR};
+
+/// Sums each of four vectors' 16 lanes: `[Σa, Σb, Σc, Σd]`.
+#[inline]
+#[target_feature(enable = "avx512f,avx512dq")]
+unsafe fn reduce4(a: __m512, b: __m512, c: __m512, d: __m512) -> __m128 {
+    let ab = _mm512_add_ps(_mm512_unpacklo_ps(a, b), _mm512_unpackhi_ps(a, b));
+    let cd = _mm512_add_ps(_mm512_unpacklo_ps(c, d), _mm512_unpackhi_ps(c, d));
+    let abcd = _mm512_add_ps(
+        _mm512_castpd_ps(_mm512_unpacklo_pd(
+            _mm512_castps_pd(ab),
+            _mm512_castps_pd(cd),
+        )),
+        _mm512_castpd_ps(_mm512_unpackhi_pd(
+            _mm512_castps_pd(ab),
+            _mm512_castps_pd(cd),
+        )),
+    );
+    let half = _mm256_add_ps(
+        _mm512_castps512_ps256(abcd),
+        _mm512_extractf32x8_ps::<1>(abcd),
+    );
+    _mm_add_ps(
+        _mm256_castps256_ps128(half),
+        _mm256_extractf128_ps::<1>(half),
+    )
+}
+
+/// Writes the `rows × cols` corner of a tile's sums (`acc[r][c]`) to y.
+#[inline]
+#[target_feature(enable = "avx512f,avx512dq")]
+unsafe fn store_tile<const R: usize, const C: usize>(
+    acc: &[[__m512; NR]; MR],
+    y: *mut f32,
+    ldy: usize,
+    add: bool,
+) {
+    let zero = _mm512_setzero_ps();
+    for r in 0..R {
+        let pick = |c: usize| if c < C { acc[r][c] } else { zero };
+        let sums = reduce4(pick(0), pick(1), pick(2), pick(3));
+        let mut lanes = [0.0f32; 4];
+        _mm_storeu_ps(lanes.as_mut_ptr(), sums);
+        for (c, &v) in lanes.iter().enumerate().take(C) {
+            let out = y.add(r * ldy + c);
+            *out = if add { *out + v } else { v };
+        }
+    }
+}
+
+macro_rules! dispatch_tile {
+    ($kernel:ident, $r:expr, $c:expr, $($args:expr),*) => {
+        match ($r, $c) {
+            (6, 4) => $kernel::<6, 4>($($args),*),
+            (6, 3) => $kernel::<6, 3>($($args),*),
+            (6, 2) => $kernel::<6, 2>($($args),*),
+            (6, 1) => $kernel::<6, 1>($($args),*),
+            (5, 4) => $kernel::<5, 4>($($args),*),
+            (5, 3) => $kernel::<5, 3>($($args),*),
+            (5, 2) => $kernel::<5, 2>($($args),*),
+            (5, 1) => $kernel::<5, 1>($($args),*),
+            (4, 4) => $kernel::<4, 4>($($args),*),
+            (4, 3) => $kernel::<4, 3>($($args),*),
+            (4, 2) => $kernel::<4, 2>($($args),*),
+            (4, 1) => $kernel::<4, 1>($($args),*),
+            (3, 4) => $kernel::<3, 4>($($args),*),
+            (3, 3) => $kernel::<3, 3>($($args),*),
+            (3, 2) => $kernel::<3, 2>($($args),*),
+            (3, 1) => $kernel::<3, 1>($($args),*),
+            (2, 4) => $kernel::<2, 4>($($args),*),
+            (2, 3) => $kernel::<2, 3>($($args),*),
+            (2, 2) => $kernel::<2, 2>($($args),*),
+            (2, 1) => $kernel::<2, 1>($($args),*),
+            (1, 4) => $kernel::<1, 4>($($args),*),
+            (1, 3) => $kernel::<1, 3>($($args),*),
+            (1, 2) => $kernel::<1, 2>($($args),*),
+            (1, 1) => $kernel::<1, 1>($($args),*),
+            _ => unreachable!("tile larger than {MR} × {NR}"),
+        }
+    };
+}
+
+/// One R × C tile of f32 dot products over the full K.
+#[inline]
+#[target_feature(enable = "avx512f,avx512dq")]
+unsafe fn tile_f32<const R: usize, const C: usize>(
+    x: *const f32,
+    w: *const f32,
+    y: *mut f32,
+    k: usize,
+    ld: usize,
+    ldy: usize,
+    add: bool,
+) {
+    let mut acc = [[_mm512_setzero_ps(); NR]; MR];
+    let full = k / 16 * 16;
+    let mut p = 0;
+    while p < full {
+        let mut wv = [_mm512_setzero_ps(); NR];
+        for c in 0..C {
+            wv[c] = _mm512_loadu_ps(w.add(c * ld + p));
+        }
+        for r in 0..R {
+            let xv = _mm512_loadu_ps(x.add(r * ld + p));
+            for c in 0..C {
+                acc[r][c] = _mm512_fmadd_ps(xv, wv[c], acc[r][c]);
+            }
+        }
+        p += 16;
+    }
+    if p < k {
+        let mask: __mmask16 = (1u32 << (k - p)) as u16 - 1;
+        let mut wv = [_mm512_setzero_ps(); NR];
+        for c in 0..C {
+            wv[c] = _mm512_maskz_loadu_ps(mask, w.add(c * ld + p));
+        }
+        for r in 0..R {
+            let xv = _mm512_maskz_loadu_ps(mask, x.add(r * ld + p));
+            for c in 0..C {
+                acc[r][c] = _mm512_fmadd_ps(xv, wv[c], acc[r][c]);
+            }
+        }
+    }
+    store_tile::<R, C>(&acc, y, ldy, add);
+}
+
+/// One R × C tile of bf16 dot products (`vdpbf16ps`) over the full K, f32 sums.
+#[inline]
+#[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512bf16")]
+unsafe fn tile_bf16<const R: usize, const C: usize>(
+    x: *const u16,
+    w: *const u16,
+    y: *mut f32,
+    k: usize,
+    ld: usize,
+    ldy: usize,
+    add: bool,
+) {
+    let mut acc = [[_mm512_setzero_ps(); NR]; MR];
+    let full = k / 32 * 32;
+    let mut p = 0;
+    let zero = _mm512_setzero_si512();
+    while p < full {
+        let mut wv = [zero; NR];
+        for c in 0..C {
+            wv[c] = _mm512_loadu_si512(w.add(c * ld + p) as *const _);
+        }
+        for r in 0..R {
+            let xv: __m512bh =
+                std::mem::transmute(_mm512_loadu_si512(x.add(r * ld + p) as *const _));
+            for c in 0..C {
+                acc[r][c] = _mm512_dpbf16_ps(
+                    acc[r][c],
+                    xv,
+                    std::mem::transmute::<__m512i, __m512bh>(wv[c]),
+                );
+            }
+        }
+        p += 32;
+    }
+    if p < k {
+        let mask: __mmask32 = ((1u64 << (k - p)) - 1) as u32;
+        let mut wv = [zero; NR];
+        for c in 0..C {
+            wv[c] = _mm512_maskz_loadu_epi16(mask, w.add(c * ld + p) as *const i16);
+        }
+        for r in 0..R {
+            let xv: __m512bh = std::mem::transmute(_mm512_maskz_loadu_epi16(
+                mask,
+                x.add(r * ld + p) as *const i16,
+            ));
+            for c in 0..C {
+                acc[r][c] = _mm512_dpbf16_ps(
+                    acc[r][c],
+                    xv,
+                    std::mem::transmute::<__m512i, __m512bh>(wv[c]),
+                );
+            }
+        }
+    }
+    store_tile::<R, C>(&acc, y, ldy, add);
+}
+
+/// The blocking both element types share: output columns n0..n1 (weight rows) of every
+/// activation row, K cut into slices of `kc` so that an activation tile stays in L1 while
+/// the block's weight rows (in L2) pass it; the first slice stores its sums, the others
+/// add theirs. A macro rather than a function taking the tile kernel, because the closure
+/// version measured ~20 % slower (the kernel call is no longer inlined per tile shape).
+macro_rules! for_each_tile {
+    ($kernel:ident, $x:expr, $w:expr, $y:expr, $m:expr, $n:expr, $k:expr, $n0:expr, $n1:expr, $kc:expr) => {{
+        let (x, w, y, m, n, k, kc) = ($x, $w, $y, $m, $n, $k, $kc);
+        for k0 in (0..k).step_by(kc) {
+            let kl = kc.min(k - k0);
+            for i in (0..m).step_by(MR) {
+                let r = MR.min(m - i);
+                for j in ($n0..$n1).step_by(NR) {
+                    let c = NR.min($n1 - j);
+                    dispatch_tile!(
+                        $kernel,
+                        r,
+                        c,
+                        x.add(i * k + k0),
+                        w.add(j * k + k0),
+                        y.add(i * n + j),
+                        kl,
+                        k,
+                        n,
+                        k0 > 0
+                    );
+                }
+            }
+        }
+    }};
+}
+
+/// Output columns n0..n1 (weight rows) of every activation row, f32 weights.
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn block_f32(
+    x: &[f32],
+    w: &[f32],
+    y: *mut f32,
+    m: usize,
+    n: usize,
+    k: usize,
+    n0: usize,
+    n1: usize,
+) {
+    let (x, w) = (x.as_ptr(), w.as_ptr());
+    for_each_tile!(tile_f32, x, w, y, m, n, k, n0, n1, KC_BYTES / 4);
+}
+
+/// The same for bf16 weights (activations already rounded to bf16).
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn block_bf16(
+    x: &[bf16],
+    w: &[bf16],
+    y: *mut f32,
+    m: usize,
+    n: usize,
+    k: usize,
+    n0: usize,
+    n1: usize,
+) {
+    let (x, w) = (x.as_ptr() as *const u16, w.as_ptr() as *const u16);
+    for_each_tile!(tile_bf16, x, w, y, m, n, k, n0, n1, KC_BYTES / 2);
+}

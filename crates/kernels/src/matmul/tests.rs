@@ -1,0 +1,233 @@
+//! The kernels against a triple loop in f64, and the paths against each other.
+
+use super::*;
+use crate::bf16::round_into_bf16;
+
+/// xorshift: deterministic values in [-1, 1).
+fn values(len: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..len)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+/// Straightforward triple loop in f64.
+fn reference(x: &[f64], w: &[f64], bias: Option<&[f32]>, m: usize, n: usize, k: usize) -> Vec<f64> {
+    let mut y = vec![0.0; m * n];
+    for i in 0..m {
+        for j in 0..n {
+            let mut acc = bias.map_or(0.0, |b| b[j] as f64);
+            for p in 0..k {
+                acc += x[i * k + p] * w[j * k + p];
+            }
+            y[i * n + j] = acc;
+        }
+    }
+    y
+}
+
+const SHAPES: &[(usize, usize, usize)] = &[
+    (1, 1, 1),
+    (1, 7, 3),
+    (3, 5, 17),
+    (4, 4, 16),
+    (4, 4, 32),
+    (5, 9, 31),
+    (7, 13, 33),
+    (13, 37, 65),
+    (50, 33, 100),
+    (9, 130, 588),
+    (17, 64, 1031),
+    (2, 300, 4304),
+    // AMX: pairs of 16-row tiles, a single tile, a row tail; 32-column panels, a lone
+    // 16-column tile, leftover columns; several K-chunks with a partial last step.
+    (70, 80, 1100),
+    (33, 48, 513),
+    (64, 1, 32),
+];
+
+fn max_err(got: &[f32], want: &[f64], k: usize) -> f64 {
+    // f32 summation of k products of magnitude ≤ 1 errs by at most ~k·ε·Σ|terms|: scale
+    // the tolerance with k. A wrong index or a missed tail errs by O(1).
+    let scale = k as f64;
+    got.iter()
+        .zip(want)
+        .map(|(&g, &r)| (g as f64 - r).abs() / scale)
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn f32_kernels_match_the_triple_loop() {
+    for &(m, n, k) in SHAPES {
+        let x = values(m * k, 1 + m as u64);
+        let w = values(n * k, 2 + n as u64);
+        let bias = values(n, 3);
+        let want = reference(
+            &x.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+            &w.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+            Some(&bias),
+            m,
+            n,
+            k,
+        );
+        for backend in [Backend::Scalar, Backend::detect_f32()] {
+            let mut y = vec![f32::NAN; m * n];
+            matmul_f32_with(backend, &x, &w, Some(&bias), &mut y, m, n, k);
+            let err = max_err(&y, &want, k);
+            assert!(
+                err < 1e-6,
+                "{backend:?} f32 ({m}, {n}, {k}): scaled error {err}"
+            );
+        }
+        let mut y = vec![f32::NAN; m * n];
+        matmul_f32_packed(&x, &w, Some(&bias), &mut y, m, n, k);
+        let err = max_err(&y, &want, k);
+        assert!(err < 1e-6, "packed f32 ({m}, {n}, {k}): scaled error {err}");
+    }
+}
+
+#[test]
+fn bf16_kernels_match_the_triple_loop_on_rounded_inputs() {
+    for &(m, n, k) in SHAPES {
+        let x = values(m * k, 11 + k as u64);
+        let w: Vec<bf16> = values(n * k, 12 + m as u64)
+            .into_iter()
+            .map(bf16::from_f32)
+            .collect();
+        // The kernel rounds x to bf16; products of two bf16 are exact in f32, so only the
+        // f32 summation differs from the f64 reference.
+        let xr: Vec<f64> = x.iter().map(|&v| bf16::from_f32(v).to_f64()).collect();
+        let wr: Vec<f64> = w.iter().map(|v| v.to_f64()).collect();
+        let want = reference(&xr, &wr, None, m, n, k);
+        for backend in [
+            Backend::Scalar,
+            Backend::detect_bf16_vector(),
+            Backend::detect_bf16(),
+        ] {
+            let mut y = vec![f32::NAN; m * n];
+            matmul_bf16_with(backend, &x, &w, None, &mut y, m, n, k);
+            let err = max_err(&y, &want, k);
+            assert!(
+                err < 1e-6,
+                "{backend:?} bf16 ({m}, {n}, {k}): scaled error {err}"
+            );
+        }
+    }
+}
+
+/// Weights repacked once give the very sums of the per-call repacking — on AMX tiles where
+/// the CPU has them (over several K-chunks, ragged K, one-tile last panels and leftover
+/// columns), and through the ordinary kernels where it has not or the rows are too few.
+#[test]
+fn prepacked_bf16_weights_give_the_same_sums() {
+    let amx = AmxWeights::new(&[bf16::ZERO; 16], 1, 16).is_some();
+    assert_eq!(amx, Backend::detect_bf16() == Backend::Amx);
+    for &(m, n, k) in SHAPES
+        .iter()
+        .chain(&[(50, 48, 4100), (17, 80, 2048), (33, 100, 70)])
+    {
+        let x = values(m * k, 21 + k as u64);
+        let w: Vec<bf16> = values(n * k, 22 + m as u64)
+            .into_iter()
+            .map(bf16::from_f32)
+            .collect();
+        let bias = values(n, 23);
+        let mut want = vec![f32::NAN; m * n];
+        matmul_bf16(&x, &w, Some(&bias), &mut want, m, n, k);
+        let Some(packed) = AmxWeights::new(&w, n, k) else {
+            continue;
+        };
+        let mut got = vec![f32::NAN; m * n];
+        matmul_bf16_prepacked(&x, &w, &packed, Some(&bias), &mut got, m, n, k);
+        let same = got
+            .iter()
+            .zip(&want)
+            .all(|(a, b)| a.to_bits() == b.to_bits());
+        assert!(same, "prepacked ({m}, {n}, {k}) differs");
+    }
+}
+
+/// The vector rounding equals `half`'s scalar one on every kind of value: ties both
+/// ways, sticky bits, the largest finite values (rounding up to ∞), ∞, NaNs with payloads,
+/// denormals, zeros — and on a sweep of ordinary bit patterns, with a ragged tail.
+#[test]
+fn vector_bf16_rounding_equals_the_scalar_one() {
+    let mut bits: Vec<u32> = vec![
+        0x3f80_8000,
+        0x3f81_8000,
+        0x3f80_8001,
+        0x3f80_7fff,
+        0x7f7f_ffff,
+        0x7f7f_7fff,
+        0xff7f_ffff,
+        0x7f80_0000,
+        0xff80_0000,
+        0x7f80_0001,
+        0x7fc0_0000,
+        0xffff_ffff,
+        0x7fa0_1234,
+        0x0000_0001,
+        0x0000_8000,
+        0x0001_8000,
+        0x807f_ffff,
+        0x0000_0000,
+        0x8000_0000,
+    ];
+    bits.extend((0..100_003u32).map(|i| i.wrapping_mul(2_654_435_761)));
+    let src: Vec<f32> = bits.iter().map(|&b| f32::from_bits(b)).collect();
+    for len in [0, 1, 15, 16, 17, src.len()] {
+        let mut got = vec![bf16::ZERO; len];
+        round_into_bf16(&src[..len], &mut got);
+        for (g, &v) in got.iter().zip(&src) {
+            let want = bf16::from_f32(v);
+            assert_eq!(g.to_bits(), want.to_bits(), "{:#010x}", v.to_bits());
+        }
+    }
+}
+
+/// An empty K gives zeros (plus the bias) from every entry point: the kernels' K loops
+/// write nothing then, so the output (NaN here, uninitialised in the linear layers) must
+/// be zeroed explicitly.
+#[test]
+fn an_empty_k_gives_the_bias() {
+    let (m, n) = (20, 37);
+    let bias = values(n, 3);
+    let want: Vec<f32> = (0..m * n).map(|i| bias[i % n]).collect();
+    let w: Vec<bf16> = Vec::new();
+    let mut runs: Vec<(&str, Vec<f32>)> = Vec::new();
+    for backend in [Backend::Scalar, Backend::detect_f32()] {
+        let mut y = vec![f32::NAN; m * n];
+        matmul_f32_with(backend, &[], &[], Some(&bias), &mut y, m, n, 0);
+        runs.push(("f32", y));
+    }
+    let mut y = vec![f32::NAN; m * n];
+    matmul_f32_packed(&[], &[], Some(&bias), &mut y, m, n, 0);
+    runs.push(("f32 packed", y));
+    for backend in [
+        Backend::Scalar,
+        Backend::detect_bf16_vector(),
+        Backend::detect_bf16(),
+    ] {
+        let mut y = vec![f32::NAN; m * n];
+        matmul_bf16_with(backend, &[], &w, Some(&bias), &mut y, m, n, 0);
+        runs.push(("bf16", y));
+    }
+    for (name, y) in runs {
+        assert_eq!(y, want, "{name}");
+    }
+}
+
+#[test]
+fn bf16_rounding_is_nearest_even() {
+    // 1 + 2^-8 lies halfway between two bf16 values: ties go to the even mantissa (1.0).
+    let x = [1.0 + 1.0 / 256.0, 1.0 + 3.0 / 256.0, -2.5];
+    let b = to_bf16(&x);
+    assert_eq!(b[0].to_f32(), 1.0);
+    assert_eq!(b[1].to_f32(), 1.0 + 4.0 / 256.0);
+    assert_eq!(b[2].to_f32(), -2.5);
+}
