@@ -8,13 +8,11 @@ use anyhow::{bail, Context, Result};
 use autohorizon::alg::AutoHorizonConfig;
 use autohorizon::strategy::{ChunkRequest, HorizonStrategy, PredictedChunk, Strategy};
 use candle_core::{Device, Tensor};
-use vla_policy::robot::horizon_attention;
-use vla_policy::{
-    AttentionCapture, Intervention, Observation, Pi05, Precision, RawInputs, RobotPolicy,
-    SampleOptions, StepSelection,
-};
+use vla_policy::AttentionCapture;
+use vla_policy::{ModelConfig, Pi05, RawInputs, SampleOptions};
+use vla_robot::{strategy_chunk, Intervention, Observation, Precision, RobotPolicy, StepSelection};
 
-use crate::output::{chunk_table, json_rows, write_safetensors};
+use crate::output::{chunk_table, json_rows, write_safetensors, CAPTURED_STEPS_KEY, DUMP_TENSOR};
 use crate::{model_source, npy, picture};
 
 #[derive(clap::Args)]
@@ -74,6 +72,8 @@ struct Outcome {
     capture: Option<AttentionCapture>,
     warnings: Vec<String>,
     timings_ms: Vec<(&'static str, f64)>,
+    /// The checkpoint's short camera names, in slot order.
+    cameras: Vec<String>,
 }
 
 pub fn run(args: InferArgs) -> Result<()> {
@@ -103,9 +103,11 @@ pub fn run(args: InferArgs) -> Result<()> {
     let decision_ms = started.elapsed().as_secs_f64() * 1e3;
 
     if let (Some(path), Some(capture)) = (&args.dump_attention, &outcome.capture) {
+        let steps = serde_json::to_string(&capture.steps)?;
         write_safetensors(
             path,
-            &[("attention", capture.shape().to_vec(), &capture.weights)],
+            &[(DUMP_TENSOR, capture.shape().to_vec(), &capture.weights)],
+            Some([(CAPTURED_STEPS_KEY.to_string(), steps)].into()),
         )?;
     } else if let Some(path) = &args.dump_attention {
         bail!(
@@ -119,7 +121,7 @@ pub fn run(args: InferArgs) -> Result<()> {
             .capture
             .as_ref()
             .context("no attention was captured for the picture")?;
-        let cameras = model_cameras(&dir)?;
+        let cameras = outcome.cameras.clone();
         let notes = picture::Annotations {
             step: picture_step,
             horizon: decision.horizon,
@@ -249,7 +251,7 @@ fn infer_raw(
     let sample = model.sample(&prefix, &noise, &options)?;
     let denoise_ms = started.elapsed().as_secs_f64() * 1e3;
 
-    let (batch, chunk, dim) = sample.actions.dims3()?;
+    let (_, chunk, dim) = sample.actions.dims3()?;
     let rows: Vec<Vec<f32>> = sample
         .actions
         .flatten_all()?
@@ -257,17 +259,7 @@ fn infer_raw(
         .chunks_exact(chunk * dim)
         .map(<[f32]>::to_vec)
         .collect();
-    let actions = if batch == 1 {
-        rows[0].clone()
-    } else {
-        sample.actions.mean(0)?.flatten_all()?.to_vec1::<f32>()?
-    };
-    let predicted = with_strategy_inputs(
-        PredictedChunk::new(actions, chunk, dim),
-        request,
-        &sample.attention,
-        rows,
-    )?;
+    let predicted = strategy_chunk(rows, dim, sample.attention.as_ref(), request)?;
     Ok(Outcome {
         chunk: predicted,
         capture: sample.attention,
@@ -277,6 +269,7 @@ fn infer_raw(
             ("prefix", prefix_ms),
             ("denoise", denoise_ms),
         ],
+        cameras: short_camera_names(cfg),
     })
 }
 
@@ -342,12 +335,11 @@ fn infer_observation(
     let started = Instant::now();
     let chunk = policy.predict_chunk(&observation, request, noise)?;
     let infer_ms = started.elapsed().as_secs_f64() * 1e3;
-    let p = chunk.actions.len() / chunk.action_dim.max(1);
-    let predicted = with_strategy_inputs(
-        PredictedChunk::new(chunk.actions.clone(), p, chunk.action_dim),
+    let predicted = strategy_chunk(
+        chunk.samples,
+        chunk.action_dim,
+        chunk.attention.as_ref(),
         request,
-        &chunk.attention,
-        chunk.samples.clone(),
     )?;
     let mut warnings = policy.load_warnings().to_vec();
     warnings.extend(chunk.warnings);
@@ -356,33 +348,16 @@ fn infer_observation(
         capture: chunk.attention,
         warnings,
         timings_ms: vec![("load", load_ms), ("infer", infer_ms)],
+        cameras: short_camera_names(policy.model().config()),
     })
 }
 
-/// Attaches what the strategy asked for: the captured step's attention, the samples.
-fn with_strategy_inputs(
-    mut chunk: PredictedChunk,
-    request: &ChunkRequest,
-    capture: &Option<AttentionCapture>,
-    samples: Vec<Vec<f32>>,
-) -> Result<PredictedChunk> {
-    if let (Some(step), Some(capture)) = (request.capture_step, capture) {
-        chunk = chunk.with_attention(horizon_attention(capture, step)?);
-    }
-    if request.samples > 1 {
-        chunk = chunk.with_samples(samples);
-    }
-    Ok(chunk)
-}
-
 /// The checkpoint's short camera names (after the last dot), in slot order.
-fn model_cameras(dir: &Path) -> Result<Vec<String>> {
-    let cfg = vla_policy::ModelConfig::from_file(&dir.join("config.json"))?;
-    Ok(cfg
-        .cameras
+fn short_camera_names(cfg: &ModelConfig) -> Vec<String> {
+    cfg.cameras
         .iter()
-        .map(|c| c.name.rsplit('.').next().unwrap_or(&c.name).to_string())
-        .collect())
+        .map(|c| c.short_name().to_string())
+        .collect()
 }
 
 fn parse_state(text: &str) -> Result<Vec<f32>> {

@@ -38,6 +38,9 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // Warnings of the libraries (the server's dropped connections, refused frames) to stderr;
+    // RUST_LOG overrides the level.
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     vla_policy::retain_freed_buffers();
     let result = match cli.command {
         Command::Infer(args) => infer::run(args),

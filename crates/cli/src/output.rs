@@ -22,7 +22,17 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// f32 tensors as a safetensors file, written atomically.
-pub fn write_safetensors(path: &Path, tensors: &[(&str, Vec<usize>, &[f32])]) -> Result<()> {
+/// The tensor `vla infer --dump-attention` writes: (steps, layers, heads, chunk, keys).
+pub const DUMP_TENSOR: &str = "attention";
+/// Its metadata entry: the denoising steps it holds, in order, as a JSON list.
+pub const CAPTURED_STEPS_KEY: &str = "captured_steps";
+
+/// Writes f32 tensors (name, shape, values) and string metadata as one safetensors file.
+pub fn write_safetensors(
+    path: &Path,
+    tensors: &[(&str, Vec<usize>, &[f32])],
+    metadata: Option<std::collections::HashMap<String, String>>,
+) -> Result<()> {
     let bytes: Vec<Vec<u8>> = tensors
         .iter()
         .map(|(_, _, v)| v.iter().flat_map(|x| x.to_le_bytes()).collect())
@@ -36,7 +46,8 @@ pub fn write_safetensors(path: &Path, tensors: &[(&str, Vec<usize>, &[f32])]) ->
                 .context("tensor shape does not match its data")
         })
         .collect::<Result<Vec<_>>>()?;
-    let serialized = safetensors::serialize(views, None).context("cannot serialise safetensors")?;
+    let serialized =
+        safetensors::serialize(views, metadata).context("cannot serialise safetensors")?;
     write_atomically(path, &serialized)
 }
 

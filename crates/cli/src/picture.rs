@@ -68,15 +68,11 @@ pub fn render(capture: &AttentionCapture, notes: &Annotations) -> Result<Vec<u8>
     }
     let count = (capture.layers * capture.heads).max(1) as f64;
     mean.iter_mut().for_each(|m| *m /= count);
-    // S: the action block, rows normalised.
-    let mut s = vec![0.0f64; p * p];
-    for i in 0..p {
-        let row = &mean[i * keys + prefix..(i + 1) * keys];
-        let sum: f64 = row.iter().sum();
-        for (j, &v) in row.iter().enumerate() {
-            s[i * p + j] = if sum > 0.0 { v / sum } else { 0.0 };
-        }
-    }
+    // S exactly as the horizon strategies compute it from this step (the same function on the
+    // same weights), so the picture cannot disagree with the horizon printed beside it.
+    let s = vla_robot::horizon_attention(capture, notes.step)?
+        .normalized()
+        .context("action self-attention S")?;
 
     // Key blocks and their drawn widths.
     let mut blocks: Vec<(String, Range<usize>, usize)> = Vec::new();

@@ -132,3 +132,75 @@ fn bad_attention_files_are_one_line_errors() {
         assert!(!stderr.contains("panicked"), "{name}: {stderr}");
     }
 }
+
+fn repo() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// `vla infer --dump-attention X.safetensors` then `vla horizon --attention X.safetensors`:
+/// the same horizon (and forward/backward counts) as `vla infer --json` decided, from a
+/// dump of every denoising step (the file's step list picks AutoHorizon's capture step).
+#[test]
+fn a_dumped_capture_gives_the_horizon_infer_decided() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["tiny_f32_1cam", "tiny_bf16_3cam"] {
+        let fixture = repo().join("tests/fixtures").join(name);
+        let (model, inputs) = (
+            fixture.join("checkpoint"),
+            fixture.join("reference.safetensors"),
+        );
+        let dump = dir.path().join(format!("{name}.safetensors"));
+        let (ok, stdout, stderr) = vla(&[
+            "infer",
+            "--model",
+            model.to_str().unwrap(),
+            "--inputs",
+            inputs.to_str().unwrap(),
+            "--capture-steps",
+            "all",
+            "--dump-attention",
+            dump.to_str().unwrap(),
+            "--json",
+        ]);
+        assert!(ok, "vla infer failed: {stderr}");
+        let inferred: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+        let from_file = horizon_json(&dump, &[]);
+        for key in ["horizon", "forward", "backward"] {
+            assert!(inferred[key].is_u64(), "{name}: infer printed no {key}");
+            assert_eq!(from_file[key], inferred[key], "{name}: {key} differs");
+        }
+        // Another step of the same file is read from its own slice, not the first one.
+        let other = horizon_json(&dump, &["--step", "0"]);
+        assert!(other["horizon"].is_u64(), "{other}");
+    }
+}
+
+#[test]
+fn a_dump_without_the_asked_step_says_which_it_has() {
+    let dir = tempfile::tempdir().unwrap();
+    let fixture = repo().join("tests/fixtures/tiny_f32_1cam");
+    let dump = dir.path().join("step2.safetensors");
+    let (ok, _, stderr) = vla(&[
+        "infer",
+        "--model",
+        fixture.join("checkpoint").to_str().unwrap(),
+        "--inputs",
+        fixture.join("reference.safetensors").to_str().unwrap(),
+        "--dump-attention",
+        dump.to_str().unwrap(),
+    ]);
+    assert!(ok, "{stderr}");
+    let (ok, _, stderr) = vla(&[
+        "horizon",
+        "--attention",
+        dump.to_str().unwrap(),
+        "--step",
+        "5",
+    ]);
+    assert!(!ok);
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("denoising step 5 was not captured (captured: [2])"),
+        "{stderr}"
+    );
+}

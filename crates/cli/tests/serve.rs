@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use common::json_actions;
 use tungstenite::{Message, WebSocket};
-use vla_server::{close_code, DType, NdArray, Observation, Value};
+use vla_server::{close_code, DType, NdArray, Value, WireObservation};
 
 const CAMERA: &str = "observation.images.base_0_rgb";
 const STATE: [f32; 8] = [0.1, -0.2, 0.3, -0.4, 0.5, -0.6, 0.7, 0.05];
@@ -180,7 +180,7 @@ fn vla_infer(png: &Path, seed: u64, extra: &[&str]) -> (Vec<Vec<f64>>, u64) {
     (actions, json["horizon"].as_u64().unwrap())
 }
 
-fn request(ws: &mut WebSocket<TcpStream>, obs: &Observation) -> Value {
+fn request(ws: &mut WebSocket<TcpStream>, obs: &WireObservation) -> Value {
     ws.send(Message::binary(obs.encode())).expect("send");
     match ws.read().expect("reply") {
         Message::Binary(b) => vla_server::codec::decode(&b).expect("reply decodes"),
@@ -217,8 +217,8 @@ fn assert_same_actions(got: &[f32], want: &[Vec<f64>], what: &str) {
     assert!(max <= 1e-6, "{what}: max |server - vla infer| = {max}");
 }
 
-fn base_obs(image: NdArray) -> Observation {
-    Observation::new()
+fn base_obs(image: NdArray) -> WireObservation {
+    WireObservation::new()
         .with(CAMERA, image)
         .with(
             "observation.state",
@@ -300,7 +300,7 @@ fn replies_match_vla_infer_seed_by_seed_and_sigterm_exits_cleanly() {
 
     // 2nd reply (seed 8): uint8 CHW with a batch dim, openpi '/' names, from a second client.
     let (mut ws2, _) = server.connect();
-    let chw = Observation::new()
+    let chw = WireObservation::new()
         .with(
             "observation/images/base_0_rgb",
             NdArray::from_u8(vec![1, 3, h, w], hwc_to_chw(w, h, &hwc)).unwrap(),
@@ -340,7 +340,7 @@ fn static_strategy_sets_the_horizon_and_a_missing_camera_is_masked() {
     let (mut ws, meta) = server.connect();
     assert_eq!(int(meta.get("execution_horizon")), 3);
     assert_eq!(meta.get("strategy"), Some(&Value::Str("static:3".into())));
-    let obs = Observation::new()
+    let obs = WireObservation::new()
         .with(
             "observation.state",
             NdArray::from_f32(vec![8], &STATE).unwrap(),
@@ -375,7 +375,7 @@ fn bad_requests_get_a_reason_and_the_next_client_is_served() {
     let whole = good.encode();
     let mut nan_state = STATE;
     nan_state[2] = f32::NAN;
-    let bad = |o: Observation| Message::binary(o.encode());
+    let bad = |o: WireObservation| Message::binary(o.encode());
     let cases: Vec<(&str, Message, &str, u16)> = vec![
         (
             "malformed msgpack",
@@ -409,7 +409,7 @@ fn bad_requests_get_a_reason_and_the_next_client_is_served() {
         ),
         (
             "missing prompt",
-            bad(Observation::new().with(
+            bad(WireObservation::new().with(
                 "observation.state",
                 NdArray::from_f32(vec![8], &STATE).unwrap(),
             )),
@@ -418,7 +418,7 @@ fn bad_requests_get_a_reason_and_the_next_client_is_served() {
         ),
         (
             "missing state",
-            bad(Observation::new().with("prompt", PROMPT)),
+            bad(WireObservation::new().with("prompt", PROMPT)),
             "missing observation key 'observation.state'",
             close_code::INVALID_PAYLOAD,
         ),

@@ -25,6 +25,19 @@ pub struct CameraFeature {
     pub shape: Vec<usize>,
 }
 
+impl CameraFeature {
+    /// The name after the last dot (`base_0_rgb` for `observation.images.base_0_rgb`).
+    pub fn short_name(&self) -> &str {
+        self.name.rsplit('.').next().unwrap_or(&self.name)
+    }
+
+    /// Whether a robot's `name` for a camera means this one: the feature name, its short
+    /// name, or the feature name with `/` for `.` (openpi clients' nested keys).
+    pub fn is_called(&self, name: &str) -> bool {
+        self.name == name || self.short_name() == name || self.name.replace('.', "/") == name
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct ModelConfig {
     pub vision: SiglipConfig,

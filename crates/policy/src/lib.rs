@@ -26,9 +26,6 @@ pub use model::{Pi05, Precision};
 pub use prefix::{KeyLayout, PrefixCache, PrefixInputs};
 pub use sampler::{Sample, SampleOptions};
 pub mod noise;
-pub mod robot;
-
-pub use robot::{Observation, RobotChunk, RobotPolicy};
 
 /// Call once at start-up for the engine's speed on glibc (see its docs).
 pub use vla_backbone::retain_freed_buffers;

@@ -7,8 +7,8 @@
 //! (see [`FakePolicy::expected_actions`]). Prompt `"__fail__"` returns an internal
 //! error and `"__panic__"` panics, to exercise the error paths.
 
-use crate::observation::Observation;
-use crate::protocol::{InputFeature, Metadata, PolicyError, PolicyReply, ServedPolicy};
+use crate::observation::WireObservation;
+use crate::protocol::{InputFeature, Metadata, PolicyReply, RequestError, ServedPolicy};
 use std::time::Duration;
 
 pub const IMAGE_KEY: &str = "observation.images.base";
@@ -73,14 +73,14 @@ impl ServedPolicy for FakePolicy {
         }
     }
 
-    fn infer(&mut self, obs: &Observation) -> Result<PolicyReply, PolicyError> {
+    fn infer(&mut self, obs: &WireObservation) -> Result<PolicyReply, RequestError> {
         self.calls += 1;
         let (h, w) = self.image_size;
         let image = obs.image_sized(IMAGE_KEY, h, w)?;
         let state = obs.f32_vector_len(STATE_KEY, self.state_dim)?;
         let prompt = obs.string_opt(PROMPT_KEY)?.unwrap_or_default();
         match prompt.as_str() {
-            "__fail__" => return Err(PolicyError::Internal("fake policy asked to fail".into())),
+            "__fail__" => return Err(RequestError::Internal("fake policy asked to fail".into())),
             "__panic__" => panic!("fake policy asked to panic"),
             _ => {}
         }

@@ -7,7 +7,7 @@
 //! use vla_server::{serve, FakePolicy, ServeConfig, ShutdownHandle};
 //! let shutdown = ShutdownHandle::new();
 //! shutdown.install_signal_handler()?;
-//! serve(FakePolicy::default(), ServeConfig::new("0.0.0.0", 8000), shutdown)?;
+//! serve(FakePolicy::default(), ServeConfig::new("127.0.0.1", 8000), shutdown)?;
 //! # Ok::<(), vla_server::ServeError>(())
 //! ```
 
@@ -20,8 +20,8 @@ mod server;
 
 pub use codec::{DType, NdArray, Value};
 pub use fake::FakePolicy;
-pub use observation::{Image, ImageLayout, Observation, ObservationError};
-pub use protocol::{close_code, InputFeature, Metadata, PolicyError, PolicyReply, ServedPolicy};
+pub use observation::{Image, ImageLayout, ObservationError, WireObservation};
+pub use protocol::{close_code, InputFeature, Metadata, PolicyReply, RequestError, ServedPolicy};
 pub use server::{
     serve, ServeConfig, ServeError, ServeStats, Server, ShutdownHandle, DEFAULT_MAX_CONNECTIONS,
     DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_PORT,

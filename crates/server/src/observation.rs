@@ -58,7 +58,7 @@ pub enum ImageLayout {
 
 /// The observation map a client sent.
 #[derive(Debug, Clone, PartialEq, Default)]
-pub struct Observation {
+pub struct WireObservation {
     entries: Vec<(String, Value)>,
 }
 
@@ -83,7 +83,7 @@ fn find<'a>(entries: &'a [(String, Value)], name: &str) -> Option<&'a Value> {
     None
 }
 
-impl Observation {
+impl WireObservation {
     /// Empty observation (for building one in tests or clients).
     pub fn new() -> Self {
         Self::default()
@@ -96,7 +96,7 @@ impl Observation {
 
     pub fn from_value(v: Value) -> Result<Self, ObservationError> {
         match v {
-            Value::Map(entries) => Ok(Observation { entries }),
+            Value::Map(entries) => Ok(WireObservation { entries }),
             other => Err(ObservationError::NotAMap(other.describe())),
         }
     }
@@ -375,8 +375,8 @@ mod tests {
     use super::*;
     use crate::codec::DType;
 
-    fn obs() -> Observation {
-        Observation::new()
+    fn obs() -> WireObservation {
+        WireObservation::new()
             .with(
                 "observation/state",
                 NdArray::from_f32(vec![3], &[1.0, 2.0, 3.0]).unwrap(),
@@ -421,7 +421,7 @@ mod tests {
     #[test]
     fn chw_is_transposed_to_hwc() {
         // 3x1x2 CHW: R=[1,2] G=[3,4] B=[5,6]
-        let o = Observation::new().with(
+        let o = WireObservation::new().with(
             "im",
             NdArray::from_u8(vec![3, 1, 2], vec![1, 2, 3, 4, 5, 6]).unwrap(),
         );
@@ -433,7 +433,7 @@ mod tests {
 
     #[test]
     fn errors_are_one_line_and_specific() {
-        let o = Observation::new()
+        let o = WireObservation::new()
             .with("nan", NdArray::from_f32(vec![2], &[0.0, f32::NAN]).unwrap())
             .with("im", NdArray::from_u8(vec![4, 4], vec![0; 16]).unwrap())
             .with(

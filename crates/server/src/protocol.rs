@@ -12,7 +12,7 @@
 //!    `RuntimeError` on a text reply.
 
 use crate::codec::{self, NdArray, Value};
-use crate::observation::{Observation, ObservationError};
+use crate::observation::{ObservationError, WireObservation};
 
 /// Close codes the server uses (RFC 6455 §7.4.1).
 pub mod close_code {
@@ -136,10 +136,10 @@ impl PolicyReply {
     }
 
     /// Check shape consistency and finiteness (a NaN action must never reach a robot).
-    pub fn validate(&self) -> Result<(), PolicyError> {
+    pub fn validate(&self) -> Result<(), RequestError> {
         let want = self.chunk_size.checked_mul(self.action_dim);
         if want != Some(self.actions.len()) || self.actions.is_empty() {
-            return Err(PolicyError::Internal(format!(
+            return Err(RequestError::Internal(format!(
                 "policy returned {} action values for a {}x{} chunk",
                 self.actions.len(),
                 self.chunk_size,
@@ -147,14 +147,14 @@ impl PolicyReply {
             )));
         }
         if let Some(i) = self.actions.iter().position(|a| !a.is_finite()) {
-            return Err(PolicyError::Internal(format!(
+            return Err(RequestError::Internal(format!(
                 "policy produced a non-finite action at step {} dim {}",
                 i / self.action_dim,
                 i % self.action_dim
             )));
         }
         if self.execution_horizon == 0 || self.execution_horizon > self.chunk_size {
-            return Err(PolicyError::Internal(format!(
+            return Err(RequestError::Internal(format!(
                 "execution_horizon {} outside 1..={}",
                 self.execution_horizon, self.chunk_size
             )));
@@ -165,7 +165,7 @@ impl PolicyReply {
 
 /// A failed inference. The message is sent to the client as one line.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum PolicyError {
+pub enum RequestError {
     /// The observation does not fit the checkpoint (close code 1007).
     #[error("{0}")]
     BadObservation(String),
@@ -174,17 +174,17 @@ pub enum PolicyError {
     Internal(String),
 }
 
-impl From<ObservationError> for PolicyError {
+impl From<ObservationError> for RequestError {
     fn from(e: ObservationError) -> Self {
-        PolicyError::BadObservation(e.to_string())
+        RequestError::BadObservation(e.to_string())
     }
 }
 
-impl PolicyError {
+impl RequestError {
     pub fn close_code(&self) -> u16 {
         match self {
-            PolicyError::BadObservation(_) => close_code::INVALID_PAYLOAD,
-            PolicyError::Internal(_) => close_code::INTERNAL_ERROR,
+            RequestError::BadObservation(_) => close_code::INVALID_PAYLOAD,
+            RequestError::Internal(_) => close_code::INTERNAL_ERROR,
         }
     }
 }
@@ -194,16 +194,16 @@ impl PolicyError {
 pub trait ServedPolicy: Send {
     /// Called once when the server starts; sent to every client on connect.
     fn metadata(&self) -> Metadata;
-    /// One observation → one action chunk. Use the [`Observation`] accessors and `?`:
-    /// their errors become [`PolicyError::BadObservation`].
-    fn infer(&mut self, obs: &Observation) -> Result<PolicyReply, PolicyError>;
+    /// One observation → one action chunk. Use the [`WireObservation`] accessors and `?`:
+    /// their errors become [`RequestError::BadObservation`].
+    fn infer(&mut self, obs: &WireObservation) -> Result<PolicyReply, RequestError>;
 }
 
 impl<P: ServedPolicy + ?Sized> ServedPolicy for Box<P> {
     fn metadata(&self) -> Metadata {
         (**self).metadata()
     }
-    fn infer(&mut self, obs: &Observation) -> Result<PolicyReply, PolicyError> {
+    fn infer(&mut self, obs: &WireObservation) -> Result<PolicyReply, RequestError> {
         (**self).infer(obs)
     }
 }
@@ -220,9 +220,9 @@ pub struct ServerTiming {
 }
 
 /// Encode a (validated) reply frame.
-pub fn encode_reply(reply: &PolicyReply, timing: &ServerTiming) -> Result<Vec<u8>, PolicyError> {
+pub fn encode_reply(reply: &PolicyReply, timing: &ServerTiming) -> Result<Vec<u8>, RequestError> {
     let actions = NdArray::from_f32(vec![reply.chunk_size, reply.action_dim], &reply.actions)
-        .map_err(PolicyError::Internal)?;
+        .map_err(RequestError::Internal)?;
     let policy_timing = if reply.policy_timing.is_empty() {
         vec![("infer_ms".to_string(), Value::Float(timing.infer_ms))]
     } else {
@@ -249,5 +249,5 @@ pub fn encode_reply(reply: &PolicyReply, timing: &ServerTiming) -> Result<Vec<u8
         ("server_timing".to_string(), Value::Map(server_timing)),
     ];
     m.extend(reply.extra.iter().cloned());
-    codec::encode(&Value::Map(m)).map_err(|e| PolicyError::Internal(e.to_string()))
+    codec::encode(&Value::Map(m)).map_err(|e| RequestError::Internal(e.to_string()))
 }

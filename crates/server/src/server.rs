@@ -4,9 +4,9 @@
 
 use crate::codec;
 use crate::health::{self, Head, PrefixedStream};
-use crate::observation::Observation;
+use crate::observation::WireObservation;
 use crate::protocol::{
-    close_code, encode_reply, PolicyError, PolicyReply, ServedPolicy, ServerTiming,
+    close_code, encode_reply, PolicyReply, RequestError, ServedPolicy, ServerTiming,
 };
 use std::collections::VecDeque;
 use std::io::{self, Read};
@@ -34,7 +34,8 @@ const POLL: Duration = Duration::from_millis(100);
 
 #[derive(Debug, Clone)]
 pub struct ServeConfig {
-    /// Interface to bind, e.g. `0.0.0.0` (openpi's default) or `127.0.0.1`.
+    /// Interface to bind: `127.0.0.1` by default (the server drives a robot); `0.0.0.0`, openpi's
+    /// default, only deliberately.
     pub host: String,
     /// Port; `0` picks a free one (see [`Server::local_addr`]).
     pub port: u16,
@@ -49,7 +50,7 @@ pub struct ServeConfig {
 impl Default for ServeConfig {
     fn default() -> Self {
         ServeConfig {
-            host: "0.0.0.0".into(),
+            host: "127.0.0.1".into(),
             port: DEFAULT_PORT,
             max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
             max_connections: DEFAULT_MAX_CONNECTIONS,
@@ -125,9 +126,9 @@ pub struct Server {
 }
 
 struct Job {
-    obs: Observation,
+    obs: WireObservation,
     enqueued: Instant,
-    reply: mpsc::Sender<Result<(PolicyReply, ServerTiming), PolicyError>>,
+    reply: mpsc::Sender<Result<(PolicyReply, ServerTiming), RequestError>>,
 }
 
 struct Ctx<'a> {
@@ -247,9 +248,9 @@ impl Server {
 fn worker<P: ServedPolicy>(policy: &mut P, jobs: mpsc::Receiver<Job>, shutdown: &ShutdownHandle) {
     for job in jobs {
         if shutdown.is_triggered() {
-            let _ = job
-                .reply
-                .send(Err(PolicyError::Internal("server is shutting down".into())));
+            let _ = job.reply.send(Err(RequestError::Internal(
+                "server is shutting down".into(),
+            )));
             continue;
         }
         let queue_ms = job.enqueued.elapsed().as_secs_f64() * 1e3;
@@ -265,7 +266,7 @@ fn worker<P: ServedPolicy>(policy: &mut P, jobs: mpsc::Receiver<Job>, shutdown: 
                     .or_else(|| panic.downcast_ref::<String>().cloned())
                     .unwrap_or_else(|| "unknown panic".into());
                 log::error!("policy panicked: {msg}");
-                Err(PolicyError::Internal(format!("policy panicked: {msg}")))
+                Err(RequestError::Internal(format!("policy panicked: {msg}")))
             }
         };
         let result = result.and_then(|r| r.validate().map(|_| r));
@@ -427,7 +428,7 @@ struct Conn {
 impl Conn {
     fn request(&mut self, bytes: &[u8], ctx: &Ctx, jobs: &mpsc::Sender<Job>) -> Step {
         let start = Instant::now();
-        let obs = match Observation::decode(bytes) {
+        let obs = match WireObservation::decode(bytes) {
             Ok(o) => o,
             Err(e) => return self.fail(ctx, close_code::INVALID_PAYLOAD, &e.to_string(), false),
         };
@@ -451,7 +452,7 @@ impl Conn {
             match rx.recv_timeout(Duration::from_secs(1)) {
                 Ok(r) => break r,
                 Err(RecvTimeoutError::Disconnected) => {
-                    break Err(PolicyError::Internal("inference worker is gone".into()))
+                    break Err(RequestError::Internal("inference worker is gone".into()))
                 }
                 Err(RecvTimeoutError::Timeout) => self.service_while_waiting(),
             }

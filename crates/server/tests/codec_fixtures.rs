@@ -2,7 +2,7 @@
 //! (regenerate with tools/openpi_client/make_fixtures.py).
 
 use vla_server::codec::{decode, encode, DKind, DecodeError, Value};
-use vla_server::Observation;
+use vla_server::WireObservation;
 
 fn fixture(name: &str) -> Vec<u8> {
     std::fs::read(format!(
@@ -14,7 +14,7 @@ fn fixture(name: &str) -> Vec<u8> {
 
 #[test]
 fn libero_observation_decodes_with_lerobot_names() {
-    let obs = Observation::decode(&fixture("obs_libero.msgpack")).unwrap();
+    let obs = WireObservation::decode(&fixture("obs_libero.msgpack")).unwrap();
     let img = obs.image("observation.image").unwrap();
     assert_eq!((img.height, img.width), (4, 5));
     let want: Vec<f32> = (0..60).map(|i| (i % 256) as f32 / 255.0).collect();
@@ -91,7 +91,7 @@ fn every_client_dtype_decodes() {
         ]))
     );
     // nested lookup through the observation accessors
-    let obs = Observation::from_value(v.clone()).unwrap();
+    let obs = WireObservation::from_value(v.clone()).unwrap();
     assert_eq!(obs.f32_vector("nested.a.b").unwrap(), vec![1.0, 2.0]);
     assert_eq!(obs.string("unicode").unwrap(), "héllo");
     assert_eq!(obs.f64_scalar("np_f32").unwrap(), 1.25);

@@ -8,7 +8,7 @@ use std::net::TcpStream;
 use std::time::{Duration, Instant};
 use tungstenite::Message;
 use vla_server::fake::{IMAGE_KEY, STATE_KEY};
-use vla_server::{close_code, NdArray, Observation, Value};
+use vla_server::{close_code, NdArray, Value, WireObservation};
 
 #[test]
 fn metadata_then_replies_with_openpi_keys() {
@@ -46,7 +46,7 @@ fn metadata_then_replies_with_openpi_keys() {
     ));
 
     // openpi-style names with '/' and a CHW float image work too
-    let chw = Observation::new()
+    let chw = WireObservation::new()
         .with(
             "observation/images/base",
             NdArray::from_f32(vec![3, 8, 8], &vec![0.5; 192]).unwrap(),
@@ -103,7 +103,7 @@ fn bad_requests_get_a_reason_and_an_error_close_and_the_server_keeps_serving() {
         (
             "missing key",
             Message::binary(
-                Observation::new().with(IMAGE_KEY, NdArray::from_u8(vec![8, 8, 3], vec![0; 192]).unwrap()).encode(),
+                WireObservation::new().with(IMAGE_KEY, NdArray::from_u8(vec![8, 8, 3], vec![0; 192]).unwrap()).encode(),
             ),
             "missing observation key 'observation.state' (got: observation.images.base)",
             close_code::INVALID_PAYLOAD,

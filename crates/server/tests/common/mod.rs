@@ -8,7 +8,7 @@ use std::time::Duration;
 use tungstenite::{Message, WebSocket};
 use vla_server::fake::{IMAGE_KEY, PROMPT_KEY, STATE_KEY};
 use vla_server::{
-    FakePolicy, NdArray, Observation, ServeConfig, ServeStats, Server, ShutdownHandle, Value,
+    FakePolicy, NdArray, ServeConfig, ServeStats, Server, ShutdownHandle, Value, WireObservation,
 };
 
 pub struct Running {
@@ -76,8 +76,8 @@ pub fn connect(addr: SocketAddr) -> (Client, Value) {
     (ws, meta)
 }
 
-pub fn obs(h: usize, w: usize, state: &[f32], prompt: &str) -> Observation {
-    Observation::new()
+pub fn obs(h: usize, w: usize, state: &[f32], prompt: &str) -> WireObservation {
+    WireObservation::new()
         .with(
             IMAGE_KEY,
             NdArray::from_u8(vec![h, w, 3], vec![0u8; h * w * 3]).unwrap(),

@@ -1,6 +1,6 @@
 //! A robot control loop embedding the engine: no Python, no async runtime.
 //!
-//!     cargo run --release -p vla-policy --example controller -- weights/demo weights/demo/example.png
+//!     cargo run --release -p vla-robot --example controller -- weights/demo weights/demo/example.png
 //!
 //! Each tick hands the controller one action; the runner re-plans when the executed prefix
 //! of the current chunk (its AutoHorizon horizon) is used up.
@@ -8,9 +8,7 @@
 use std::error::Error;
 use std::path::PathBuf;
 
-use autohorizon::runner::ChunkRunner;
-use autohorizon::strategy::Strategy;
-use vla_policy::{Device, Observation, Precision, RobotPolicy};
+use vla_robot::{ChunkRunner, Device, Observation, Precision, RobotPolicy, Strategy};
 
 fn main() -> Result<(), Box<dyn Error>> {
     let mut args = std::env::args().skip(1);
@@ -21,7 +19,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     );
 
     // Large per-layer buffers are reused instead of being zero-filled by the kernel anew.
-    vla_policy::retain_freed_buffers();
+    vla_robot::retain_freed_buffers();
     let policy = RobotPolicy::load(&checkpoint, None, Precision::F32, &Device::Cpu)?;
     let camera = policy
         .camera_names()
@@ -31,7 +29,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     let strategy: Strategy = "autohorizon".parse()?;
     let mut runner = ChunkRunner::new(policy, strategy);
 
-    let frame = vla_preprocess::load_image(&image_path)?;
+    let frame = vla_robot::load_image(&image_path)?;
     for tick in 0..60 {
         // A real controller grabs a fresh frame and reads its joint encoders here.
         let observation = Observation {

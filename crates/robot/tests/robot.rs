@@ -3,16 +3,14 @@
 
 use std::path::PathBuf;
 
-use autohorizon::runner::ChunkRunner;
-use autohorizon::strategy::{ChunkRequest, Strategy};
-use vla_policy::{Device, Observation, Precision, RobotPolicy};
+use vla_robot::{ChunkRequest, ChunkRunner, Device, Observation, Precision, RobotPolicy, Strategy};
 
 fn demo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../weights/demo")
 }
 
 fn observation() -> Observation {
-    let frame = vla_preprocess::load_image(demo().join("example.png")).unwrap();
+    let frame = vla_robot::load_image(demo().join("example.png")).unwrap();
     Observation {
         images: vec![("base_0_rgb".into(), frame)],
         prompt: "pick up the red block".into(),

@@ -6,19 +6,19 @@
 
 use std::path::{Path, PathBuf};
 
-use autohorizon::attention::{Attention, CaptureShape};
 use autohorizon::runner::ChunkPolicy;
 use autohorizon::strategy::{ChunkRequest, PredictedChunk};
 use candle_core::{Device, Tensor};
+use vla_policy::noise::standard_normal;
+use vla_policy::{
+    AttentionCapture, Intervention, Pi05, PolicyError, Precision, PrefixInputs, SampleOptions,
+    StepSelection,
+};
 use vla_preprocess::{ImagePreprocessor, Normalizer, PromptTokenizer, RgbImage};
 
-use crate::capture::{AttentionCapture, StepSelection};
-use crate::error::{PolicyError, Result};
-use crate::model::{Pi05, Precision};
-use crate::noise::standard_normal;
-use crate::prefix::PrefixInputs;
-use crate::sampler::SampleOptions;
-use crate::Intervention;
+use crate::chunk::{mean_of_samples, strategy_chunk};
+
+type Result<T> = std::result::Result<T, PolicyError>;
 
 /// One observation as the robot sees it.
 #[derive(Debug, Clone, Default)]
@@ -132,14 +132,11 @@ impl RobotPolicy {
 
     fn camera_slot(&self, name: &str) -> Result<usize> {
         let cameras = &self.model.config().cameras;
-        let short = |full: &str| full.rsplit('.').next().unwrap_or(full).to_string();
         cameras
             .iter()
-            .position(|c| {
-                c.name == name || short(&c.name) == name || c.name.replace('.', "/") == name
-            })
+            .position(|c| c.is_called(name))
             .ok_or_else(|| {
-                let known: Vec<String> = cameras.iter().map(|c| short(&c.name)).collect();
+                let known: Vec<&str> = cameras.iter().map(|c| c.short_name()).collect();
                 PolicyError::Input(format!(
                     "unknown camera `{name}` (this checkpoint has: {})",
                     known.join(", ")
@@ -251,19 +248,8 @@ impl RobotPolicy {
                     .map_err(preprocess_error)?,
             );
         }
-        let mut mean = vec![0.0f32; chunk * self.action_dim];
-        for sample in &unnormalized {
-            for (m, v) in mean.iter_mut().zip(sample) {
-                *m += v / batch as f32;
-            }
-        }
-        let actions = if batch == 1 {
-            unnormalized[0].clone()
-        } else {
-            mean
-        };
         Ok(RobotChunk {
-            actions,
+            actions: mean_of_samples(&unnormalized),
             action_dim: self.action_dim,
             samples: unnormalized,
             attention: sample.attention,
@@ -282,33 +268,13 @@ impl ChunkPolicy for RobotPolicy {
         request: &ChunkRequest,
     ) -> Result<PredictedChunk> {
         let chunk = self.predict_chunk(observation, request, None)?;
-        let p = chunk.actions.len() / chunk.action_dim.max(1);
-        let mut predicted = PredictedChunk::new(chunk.actions, p, chunk.action_dim);
-        if let (Some(step), Some(capture)) = (request.capture_step, &chunk.attention) {
-            predicted = predicted.with_attention(horizon_attention(capture, step)?);
-        }
-        if request.samples > 1 {
-            predicted = predicted.with_samples(chunk.samples);
-        }
-        Ok(predicted)
+        strategy_chunk(
+            chunk.samples,
+            chunk.action_dim,
+            chunk.attention.as_ref(),
+            request,
+        )
     }
-}
-
-/// One captured step as the horizon crate takes it: the (layers, heads, chunk, chunk) action
-/// self-attention block — the only part Alg. 1 reads.
-pub fn horizon_attention(capture: &AttentionCapture, step: usize) -> Result<Attention> {
-    let weights = capture
-        .action_step(step)
-        .ok_or_else(|| PolicyError::Input(format!("denoising step {step} was not captured")))?;
-    Ok(Attention::Capture {
-        weights: weights.to_vec(),
-        shape: CaptureShape {
-            layers: capture.layers,
-            heads: capture.heads,
-            actions: capture.queries,
-            keys: capture.queries,
-        },
-    })
 }
 
 fn preprocess_error(e: vla_preprocess::PreprocessError) -> PolicyError {

@@ -1,0 +1,31 @@
+//! The robot-facing layer of the engine: everything a Rust robot controller (or `vla`) needs,
+//! from one dependency.
+//!
+//! * [`RobotPolicy`] — camera frames by name, the instruction and the raw joint state in; the
+//!   checkpoint's own preprocessing and normalisation, the model, actions in the robot's
+//!   units out. It implements autohorizon's [`ChunkPolicy`], so a [`ChunkRunner`] hands out
+//!   one action per control tick and re-plans when the executed prefix is used up.
+//! * [`strategy_chunk`] — the one place that turns a sampled chunk into what a horizon
+//!   strategy decides on (the captured attention, the samples), for `vla infer`, `vla serve`
+//!   and the controller alike.
+//! * [`OpenpiPolicy`] — the policy behind openpi's websocket protocol (`vla-server`), for a
+//!   controller that hosts the server itself.
+//!
+//! No Python, no async runtime.
+
+pub mod chunk;
+pub mod openpi;
+pub mod policy;
+
+pub use chunk::{horizon_attention, mean_of_samples, strategy_chunk};
+pub use openpi::{model_name, OpenpiPolicy};
+pub use policy::{Observation, RobotChunk, RobotPolicy};
+
+pub use autohorizon::runner::{ChunkPolicy, ChunkRunner};
+pub use autohorizon::strategy::{ChunkRequest, HorizonStrategy, PredictedChunk, Strategy};
+pub use vla_policy::{
+    retain_freed_buffers, AttentionCapture, Device, Intervention, PolicyError, Precision,
+    StepSelection,
+};
+pub use vla_preprocess::{load_image, RgbImage};
+pub use vla_server::{ServeConfig, Server, ShutdownHandle};
