@@ -44,6 +44,12 @@ pub enum PreprocessError {
     #[error("cannot load tokenizer {path}: {reason}")]
     Tokenizer { path: PathBuf, reason: String },
 
+    #[error("cannot load SentencePiece model {path}: {source}")]
+    SentencePiece {
+        path: PathBuf,
+        source: crate::sentencepiece::SpmError,
+    },
+
     #[error("tokenizer failed to encode the prompt: {0}")]
     Encode(String),
 

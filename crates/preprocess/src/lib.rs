@@ -2,7 +2,8 @@
 //! (openpi_client / lerobot 0.6.1) bit for bit where that is possible:
 //!
 //! * [`image`]: decode, PIL-exact bilinear resize-with-pad, uint8 -> f32 [-1, 1] C×H×W.
-//! * [`prompt`]: `Task: …, State: …;\nAction: ` prompt, HF tokenizer, pad/truncate.
+//! * [`prompt`]: `Task: …, State: …;\nAction: ` prompt, HF tokenizer or
+//!   SentencePiece `.model` ([`sentencepiece`]), pad/truncate.
 //! * [`normalize`]: lerobot processor stats or openpi `norm_stats.json`.
 //!
 //! No tensor library: everything is plain `Vec<f32>` / `Vec<i64>` so any
@@ -12,6 +13,7 @@ pub mod error;
 pub mod image;
 pub mod normalize;
 pub mod prompt;
+pub mod sentencepiece;
 
 pub use error::{PreprocessError, Result, Warning};
 pub use image::{
@@ -20,3 +22,4 @@ pub use image::{
 };
 pub use normalize::{NormMode, Normalizer};
 pub use prompt::{discretize_state, format_prompt, PromptTokenizer, Tokenized};
+pub use sentencepiece::{SentencePiece, SpmError};
