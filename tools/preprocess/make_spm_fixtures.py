@@ -96,6 +96,17 @@ def mark_unused(m):
                 p.type = pb.ModelProto.SentencePiece.UNUSED
 
 
+def add_pieces(m):
+    # Pieces the trainer would not make, to pin down merge-order details:
+    # "et" at +0.0 ties with the first merge "te" at -0.0 (the reference's
+    # float `<` sees them equal, so the leftmost pair wins); "ee" ties with an
+    # existing score; "▁<seg>" would swallow a user-defined symbol if frozen
+    # symbols were merged.
+    scores = {p.piece: p.score for p in m.pieces}
+    for piece, score in [("et", 0.0), ("ee", scores["▁p"]), ("▁<seg>", 5.0), ("<seg>p", 5.0)]:
+        m.pieces.add(piece=piece, score=score, type=pb.ModelProto.SentencePiece.NORMAL)
+
+
 def models():
     base = train(model_type="bpe", byte_fallback=True)
 
@@ -112,14 +123,17 @@ def models():
     def no_escape(m):
         m.normalizer_spec.escape_whitespaces = False
 
+    uni = train(model_type="unigram", byte_fallback=True, vocab_size=520)
     return {
         "bpe_paligemma": base,
         "bpe_collapse_unused": edited(base, collapse),
         "bpe_no_prefix": edited(base, no_prefix),
         "bpe_ws_suffix": edited(base, suffix),
         "bpe_no_escape": edited(base, no_escape),
+        "bpe_added_pieces": edited(base, add_pieces),
         "bpe_no_fallback": train(model_type="bpe", byte_fallback=False, vocab_size=400),
-        "unigram": train(model_type="unigram", byte_fallback=True, vocab_size=520),
+        "unigram": uni,
+        "unigram_unused": edited(uni, mark_unused),
         "unigram_no_fallback": train(model_type="unigram", byte_fallback=False, vocab_size=300),
     }
 
@@ -167,6 +181,8 @@ def texts():
         "a  b   c    d",
         "ǅ ǈ ß ẞ ﬁ ﬀ Ⅻ ①",
         "ＡＢＣ１２３ full width",
+        "tet ete tetete eee",
+        "<seg>pick <seg> x<seg>",
         "x" * 60,
         "the" * 20,
         " ".join(WORDS),
