@@ -12,6 +12,9 @@ symbols. The other models are the same vocabulary with one spec flag flipped
 (edited in the ModelProto, so the Rust side must honour the flag itself), plus
 models without byte fallback and a unigram one, to cover every code path.
 
+It also reads ../prompts.json (tools/preprocess/make_fixtures.py) to record
+openpi's BOS + pad/truncate prompt tokens through bpe_paligemma.model.
+
 Run (venv with sentencepiece==0.2.1 and protobuf):
   /work/venv/sp/bin/python tools/preprocess/make_spm_fixtures.py
 Deterministic: fixed corpus, one trainer thread, fixed random seed.
@@ -207,6 +210,29 @@ def texts():
     return fixed + rand
 
 
+def openpi_tokenize(sp, full_prompt, max_len):
+    # openpi PaligemmaTokenizer.tokenize after the prompt is formatted:
+    # BOS + ids, right-padded with 0 (mask False) or cut to max_len.
+    tokens = sp.encode(full_prompt, add_bos=True)
+    if len(tokens) < max_len:
+        pad = max_len - len(tokens)
+        return tokens + [0] * pad, [True] * len(tokens) + [False] * pad, False
+    return tokens[:max_len], [True] * max_len, len(tokens) > max_len
+
+
+def prompt_cases(blob):
+    # Same tasks/states as the HF-tokenizer prompt fixture, so the Rust test
+    # drives PromptTokenizer::encode end to end through the .model.
+    sp = spm.SentencePieceProcessor(model_proto=blob)
+    src = json.loads((OUT.parent / "prompts.json").read_text())
+    out = []
+    for c in src:
+        tokens, mask, truncated = openpi_tokenize(sp, c["full_prompt"], c["max_len"])
+        out.append({"task": c["task"], "state": c["state"], "max_len": c["max_len"],
+                    "tokens": tokens, "mask": mask, "truncated": truncated})
+    return out
+
+
 def main():
     OUT.mkdir(parents=True, exist_ok=True)
     ms = models()
@@ -227,6 +253,7 @@ def main():
         "sentencepiece_version": spm.__version__,
         "texts": cases,
         "models": ids,
+        "prompts_bpe_paligemma": prompt_cases(ms["bpe_paligemma"]),
     }
     (OUT / "cases.json").write_text(json.dumps(fixture, ensure_ascii=False, separators=(",", ":")) + "\n")
     sizes = ", ".join(f"{n} {len(b)} B" for n, b in ms.items())

@@ -5,13 +5,17 @@
 //! follow lerobot 0.6.1 `Pi05PrepareStateTokenizerProcessorStep` (itself a copy
 //! of openpi `PaligemmaTokenizer.tokenize`); tokenization follows lerobot's
 //! `TokenizerProcessorStep`: HF tokenizer with special tokens (BOS from the
-//! post-processor), right-truncated and right-padded to `max_len`.
+//! post-processor), right-truncated and right-padded to `max_len`. A
+//! SentencePiece `.model` (what openpi ships) goes through openpi
+//! `PaligemmaTokenizer.tokenize` instead: `encode(prompt, add_bos=True)`, cut
+//! to `max_len` or right-padded with id 0. For PaliGemma both give the same.
 
 use std::path::Path;
 
 use tokenizers::{PaddingDirection, PaddingParams, PaddingStrategy, Tokenizer, TruncationParams};
 
 use crate::error::{PreprocessError, Result, Warning};
+use crate::sentencepiece::SentencePiece;
 
 /// Bin index per value: numpy `digitize(x, linspace(-1, 1, 257)[:-1]) - 1`.
 ///
@@ -85,15 +89,33 @@ impl Tokenized {
     }
 }
 
+enum Backend {
+    Hf(Box<Tokenizer>),
+    /// With the BOS id every π0.5 prompt starts with.
+    Spm(Box<SentencePiece>, u32),
+}
+
 pub struct PromptTokenizer {
-    tokenizer: Tokenizer,
+    backend: Backend,
     max_len: usize,
 }
 
+/// A HF `tokenizer.json` is JSON, so its first non-blank byte is `{`; a
+/// SentencePiece `.model` is protobuf, whose first byte is a field tag (0x0a
+/// for the pieces). The `.json` extension also counts, so a broken JSON file
+/// gets the JSON parser's error rather than a protobuf one.
+fn is_hf_json(path: &Path, bytes: &[u8]) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"))
+        || bytes.iter().find(|b| !b.is_ascii_whitespace()) == Some(&b'{')
+}
+
 impl PromptTokenizer {
-    /// Load a HF `tokenizer.json` and fix truncation/padding to `max_len`.
+    /// Load a HF `tokenizer.json` or a SentencePiece `.model` (told apart by
+    /// content: JSON starts with `{`) and fix truncation/padding to `max_len`.
     ///
-    /// Truncation and padding are delegated to the tokenizers library itself
+    /// For a `.model`, see [`SentencePiece`]; BOS is its trainer's BOS piece.
+    /// For a `tokenizer.json`, truncation and padding are delegated to the tokenizers library itself
     /// (the same code transformers drives), so special tokens added by the
     /// post-processor are accounted for exactly as in the reference.
     /// Pad id: `<pad>` if the vocab has it, else 0 (openpi pads with 0; Gemma's `<pad>` is 0).
@@ -106,7 +128,27 @@ impl PromptTokenizer {
         if max_len == 0 {
             return Err(err("tokenizer_max_length must be > 0".into()));
         }
-        let mut tokenizer = Tokenizer::from_file(path).map_err(|e| err(e.to_string()))?;
+        let bytes = std::fs::read(path).map_err(|e| err(e.to_string()))?;
+        if !is_hf_json(path, &bytes) {
+            let sp = SentencePiece::from_bytes(&bytes).map_err(|source| {
+                PreprocessError::SentencePiece {
+                    path: path.to_path_buf(),
+                    source,
+                }
+            })?;
+            let Some(bos) = sp.bos_id() else {
+                return Err(err(
+                    "the SentencePiece model has no BOS control piece, which every π0.5 prompt starts with; \
+                     use PaliGemma's paligemma_tokenizer.model"
+                        .into(),
+                ));
+            };
+            return Ok(Self {
+                backend: Backend::Spm(Box::new(sp), bos),
+                max_len,
+            });
+        }
+        let mut tokenizer = Tokenizer::from_bytes(&bytes).map_err(|e| err(e.to_string()))?;
         let (pad_id, pad_token) = match tokenizer.token_to_id("<pad>") {
             Some(id) => (id, "<pad>".to_string()),
             None => (0, tokenizer.id_to_token(0).unwrap_or_default()),
@@ -124,7 +166,10 @@ impl PromptTokenizer {
             pad_token,
             ..Default::default()
         }));
-        Ok(Self { tokenizer, max_len })
+        Ok(Self {
+            backend: Backend::Hf(Box::new(tokenizer)),
+            max_len,
+        })
     }
 
     pub fn max_len(&self) -> usize {
@@ -139,8 +184,11 @@ impl PromptTokenizer {
 
     /// Tokenize an already formatted prompt (BOS added, padded/truncated).
     pub fn encode_raw(&self, prompt: &str) -> Result<Tokenized> {
-        let enc = self
-            .tokenizer
+        let tokenizer = match &self.backend {
+            Backend::Hf(t) => t,
+            Backend::Spm(sp, bos) => return Ok(self.spm_encode(sp, *bos, prompt)),
+        };
+        let enc = tokenizer
             .encode(prompt, true)
             .map_err(|e| PreprocessError::Encode(e.to_string()))?;
         Ok(Tokenized {
@@ -148,5 +196,24 @@ impl PromptTokenizer {
             mask: enc.get_attention_mask().iter().map(|&m| m != 0).collect(),
             truncated: !enc.get_overflowing().is_empty(),
         })
+    }
+
+    /// openpi: BOS + ids; longer is cut to `max_len`, shorter is padded with
+    /// 0 (openpi appends `False`, i.e. 0, whatever the pad piece is).
+    fn spm_encode(&self, sp: &SentencePiece, bos: u32, prompt: &str) -> Tokenized {
+        let mut tokens: Vec<i64> = std::iter::once(bos)
+            .chain(sp.encode(prompt))
+            .map(i64::from)
+            .collect();
+        let truncated = tokens.len() > self.max_len;
+        tokens.truncate(self.max_len);
+        let mut mask = vec![true; tokens.len()];
+        mask.resize(self.max_len, false);
+        tokens.resize(self.max_len, 0);
+        Tokenized {
+            tokens,
+            mask,
+            truncated,
+        }
     }
 }

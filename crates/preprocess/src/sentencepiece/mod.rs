@@ -153,7 +153,9 @@ impl SentencePiece {
             );
             let map = if normal { &mut pieces } else { &mut reserved };
             if map.insert(p.piece.clone(), id).is_some() {
-                return Err(SpmError::Invalid(format!("piece `{shown}` is defined twice")));
+                return Err(SpmError::Invalid(format!(
+                    "piece `{shown}` is defined twice"
+                )));
             }
             match p.kind {
                 PieceType::UserDefined => users.insert(&p.piece),
@@ -168,7 +170,9 @@ impl SentencePiece {
                         )));
                     }
                     let Some(b) = piece_to_byte(&p.piece) else {
-                        return Err(SpmError::Invalid(format!("byte piece `{shown}` is invalid")));
+                        return Err(SpmError::Invalid(format!(
+                            "byte piece `{shown}` is invalid"
+                        )));
                     };
                     bytes_seen[usize::from(b)] = Some(id);
                 }

@@ -78,10 +78,9 @@ impl Normalizer {
             let n = unit(input);
             let mut sp = &input[..n];
             // Collapse runs: drop leading spaces of a unit that follows a space.
-            while is_prev_space {
-                match sp.strip_prefix(b" ") {
-                    Some(rest) => sp = rest,
-                    None => break,
+            if is_prev_space {
+                while let Some(rest) = sp.strip_prefix(b" ") {
+                    sp = rest;
                 }
             }
             if !sp.is_empty() {
