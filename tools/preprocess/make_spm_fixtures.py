@@ -22,6 +22,7 @@ Deterministic: fixed corpus, one trainer thread, fixed random seed.
 import io
 import json
 import random
+import tempfile
 from pathlib import Path
 
 import sentencepiece as spm
@@ -110,6 +111,28 @@ def add_pieces(m):
         m.pieces.add(piece=piece, score=score, type=pb.ModelProto.SentencePiece.NORMAL)
 
 
+# A tiny custom normalization rule set (nmt_nfkc's compiled map is ~240 KB):
+# overlapping keys ("f" / "fi"), expansion, deletion, rules to and from space.
+RULES_TSV = """41\t61
+66\t46
+66 69\tFB01
+E9\t65 301
+3000\t20
+9\t20
+20 20 20\t20
+200B
+FF21\t41
+2460\t31 30
+"""
+
+
+def train_with_rules(**kw):
+    with tempfile.NamedTemporaryFile("w", suffix=".tsv", delete=False) as f:
+        f.write(RULES_TSV)
+    return train(normalization_rule_name="", normalization_rule_tsv=f.name,
+                 remove_extra_whitespaces=True, **kw)
+
+
 def models():
     base = train(model_type="bpe", byte_fallback=True)
 
@@ -137,6 +160,8 @@ def models():
         "bpe_no_fallback": train(model_type="bpe", byte_fallback=False, vocab_size=400),
         "unigram": uni,
         "unigram_unused": edited(uni, mark_unused),
+        "bpe_charsmap": train_with_rules(model_type="bpe", byte_fallback=True),
+        "unigram_charsmap": train_with_rules(model_type="unigram", byte_fallback=True, vocab_size=520),
         "unigram_no_fallback": train(model_type="unigram", byte_fallback=False, vocab_size=300),
     }
 
@@ -185,6 +210,9 @@ def texts():
         "ǅ ǈ ß ẞ ﬁ ﬀ Ⅻ ①",
         "ＡＢＣ１２３ full width",
         "tet ete tetete eee",
+        "fi fish fifty Af ff",
+        "Ａ①② x\u200by A\tB   C\u3000D    E",
+        "  \t \u3000 leading and trailing \t ",
         "<seg>pick <seg> x<seg>",
         "x" * 60,
         "the" * 20,

@@ -226,14 +226,14 @@ fn unsupported_models_are_refused_not_misencoded() {
         SentencePiece::from_bytes(&word).err(),
         Some(SpmError::UnsupportedModelType("WORD"))
     );
-    // normalizer_spec { name: "nmt_nfkc", precompiled_charsmap: "xx" }.
+    // normalizer_spec { name: "nmt_nfkc", precompiled_charsmap: "xx" }: broken.
     let nfkc = tiny_model(&field(
         3,
         &[field(1, b"nmt_nfkc"), field(2, b"xx")].concat(),
     ));
     let e = SentencePiece::from_bytes(&nfkc).err().unwrap();
-    assert_eq!(e, SpmError::UnsupportedNormalizer("nmt_nfkc".into()));
-    assert!(e.to_string().contains("tokenizer.json"), "{e}");
+    assert!(matches!(e, SpmError::Invalid(_)), "{e}");
+    assert!(e.to_string().contains("charsmap"), "{e}");
     // No UNKNOWN piece, and a piece defined twice.
     let no_unk = [field(1, &field(1, b"a"))].concat();
     assert!(matches!(
@@ -250,8 +250,8 @@ fn unsupported_models_are_refused_not_misencoded() {
 #[test]
 fn corrupted_models_never_panic() {
     // Flip bytes, and cut every other file: each outcome must be Ok or Err,
-    // and a model that still loads must encode without panicking.
-    let good = std::fs::read(spm_dir().join("bpe_paligemma.model")).unwrap();
+    // and a model that still loads must encode without panicking. The
+    // charsmap models put the darts trie reader under the same abuse.
     let mut state = 0x9e37_79b9_7f4a_7c15u64;
     let mut rand = move || {
         state ^= state << 13;
@@ -259,22 +259,25 @@ fn corrupted_models_never_panic() {
         state ^= state << 17;
         state
     };
-    let mut loaded = 0;
-    for round in 0..400 {
-        let mut bytes = good.clone();
-        for _ in 0..1 + rand() % 4 {
-            let i = (rand() % bytes.len() as u64) as usize;
-            bytes[i] = rand() as u8;
-        }
-        if round % 2 == 1 {
-            bytes.truncate(1 + (rand() % bytes.len() as u64) as usize);
-        }
-        if let Ok(sp) = SentencePiece::from_bytes(&bytes) {
-            loaded += 1;
-            for text in ["pick up 12 🤖 ₿", "  \t\n", "<seg>x"] {
-                let _ = sp.encode(text);
+    for name in ["bpe_paligemma", "bpe_charsmap", "unigram_charsmap"] {
+        let good = std::fs::read(spm_dir().join(format!("{name}.model"))).unwrap();
+        let mut loaded = 0;
+        for round in 0..300 {
+            let mut bytes = good.clone();
+            for _ in 0..1 + rand() % 4 {
+                let i = (rand() % bytes.len() as u64) as usize;
+                bytes[i] = rand() as u8;
+            }
+            if round % 2 == 1 {
+                bytes.truncate(1 + (rand() % bytes.len() as u64) as usize);
+            }
+            if let Ok(sp) = SentencePiece::from_bytes(&bytes) {
+                loaded += 1;
+                for text in ["pick up 12 🤖 ₿", "  \t\n", "<seg>x", "fi Ａ\u{3000}é①"] {
+                    let _ = sp.encode(text);
+                }
             }
         }
+        assert!(loaded > 0, "{name}: some flips must leave a loadable model");
     }
-    assert!(loaded > 0, "some flips must leave a loadable model");
 }

@@ -3,9 +3,9 @@
 //!
 //! openpi ships PaliGemma's tokenizer only as `paligemma_tokenizer.model`
 //! (BPE, byte fallback, identity normalization), so the engine must read that
-//! format itself. BPE and unigram models are supported; WORD/CHAR models and
-//! normalizers with a precompiled character map (e.g. `nmt_nfkc`) are refused
-//! with a typed error rather than silently giving different ids.
+//! format itself. BPE and unigram models are supported, with any normalizer
+//! rule (identity, or a precompiled charsmap such as `nmt_nfkc`); WORD/CHAR
+//! models are refused with a typed error rather than silently misencoded.
 //!
 //! Pipeline, as sentencepiece_processor.cc: normalize (spaces -> U+2581,
 //! dummy prefix, optional whitespace collapsing) -> segment (BPE merges or
@@ -14,6 +14,7 @@
 //! otherwise consecutive unknown pieces collapse into one `<unk>`.
 
 mod bpe;
+mod charsmap;
 mod normalizer;
 mod proto;
 mod unigram;
@@ -33,9 +34,6 @@ pub enum SpmError {
 
     #[error("SentencePiece model type {0} is not supported (only BPE and unigram); pass the tokenizer as a HF tokenizer.json instead")]
     UnsupportedModelType(&'static str),
-
-    #[error("normalization rule `{0}` needs a precompiled character map, which is not supported (only `identity`); pass the tokenizer as a HF tokenizer.json instead")]
-    UnsupportedNormalizer(String),
 
     #[error("invalid SentencePiece model: {0}; re-download the tokenizer .model")]
     Invalid(String),
@@ -125,9 +123,6 @@ impl SentencePiece {
             return Err(SpmError::Invalid("too many pieces".into()));
         }
         let spec = &model.normalizer;
-        if !spec.precompiled_charsmap.is_empty() {
-            return Err(SpmError::UnsupportedNormalizer(spec.name.clone()));
-        }
         let trainer = &model.trainer;
         let is_bpe = match trainer.model_type {
             1 => false,
@@ -204,7 +199,7 @@ impl SentencePiece {
             pieces,
             reserved,
             users,
-            normalizer: Normalizer::new(spec, trainer.treat_whitespace_as_suffix),
+            normalizer: Normalizer::new(spec, trainer.treat_whitespace_as_suffix)?,
             unk_id,
             byte_ids,
             bos_id: None,
