@@ -17,18 +17,22 @@ openpi's BOS + pad/truncate prompt tokens through bpe_paligemma.model.
 
 Run (venv with sentencepiece==0.2.1 and protobuf):
   /work/venv/sp/bin/python tools/preprocess/make_spm_fixtures.py
+With `--nfkc DIR` it writes to DIR instead, adding models with the real
+nmt_nfkc / nmt_nfkc_cf charsmaps (~250 KB each, too big to commit); check them
+with `VLA_SPM_FIXTURES=DIR cargo test -p vla-preprocess --test sentencepiece`.
 Deterministic: fixed corpus, one trainer thread, fixed random seed.
 """
 import io
 import json
 import random
+import sys
 import tempfile
 from pathlib import Path
 
 import sentencepiece as spm
 from sentencepiece import sentencepiece_model_pb2 as pb
 
-OUT = Path(__file__).resolve().parents[2] / "crates/preprocess/tests/fixtures/spm"
+FIXTURES = Path(__file__).resolve().parents[2] / "crates/preprocess/tests/fixtures"
 
 USER = ["<loc0001>", "<loc0002>", "<seg>", "Task:", "🤖"]
 CONTROL = ["<ctrl7>"]
@@ -129,8 +133,27 @@ FF21\t41
 def train_with_rules(**kw):
     with tempfile.NamedTemporaryFile("w", suffix=".tsv", delete=False) as f:
         f.write(RULES_TSV)
-    return train(normalization_rule_name="", normalization_rule_tsv=f.name,
+    blob = train(normalization_rule_name="", normalization_rule_tsv=f.name,
                  remove_extra_whitespaces=True, **kw)
+    Path(f.name).unlink()
+
+    # The trainer records the (random) TSV path; drop it so reruns give the same bytes.
+    def forget_path(m):
+        m.normalizer_spec.ClearField("normalization_rule_tsv")
+
+    return edited(blob, forget_path)
+
+
+def nfkc_models():
+    # The trainers' real NFKC rules (remove_extra_whitespaces as their default).
+    return {
+        "bpe_nmt_nfkc": train(model_type="bpe", byte_fallback=True,
+                              normalization_rule_name="nmt_nfkc", remove_extra_whitespaces=True),
+        "unigram_nmt_nfkc_cf": train(model_type="unigram", byte_fallback=True, vocab_size=400,
+                                     normalization_rule_name="nmt_nfkc_cf", remove_extra_whitespaces=True),
+        "unigram_nmt_nfkc_no_fallback": train(model_type="unigram", byte_fallback=False, vocab_size=200,
+                                              normalization_rule_name="nmt_nfkc"),
+    }
 
 
 def models():
@@ -214,6 +237,8 @@ def texts():
         "Ａ①② x\u200by A\tB   C\u3000D    E",
         "  \t \u3000 leading and trailing \t ",
         "<seg>pick <seg> x<seg>",
+        "Å Å Å ﬃ ℌ ㍿ ½ ｶﾞ \u2000\u2003x\u0085\u2028",
+        "e\u0301 é é\u0301 \x01\x02\x1f",
         "x" * 60,
         "the" * 20,
         " ".join(WORDS),
@@ -252,7 +277,7 @@ def prompt_cases(blob):
     # Same tasks/states as the HF-tokenizer prompt fixture, so the Rust test
     # drives PromptTokenizer::encode end to end through the .model.
     sp = spm.SentencePieceProcessor(model_proto=blob)
-    src = json.loads((OUT.parent / "prompts.json").read_text())
+    src = json.loads((FIXTURES / "prompts.json").read_text())
     out = []
     for c in src:
         tokens, mask, truncated = openpi_tokenize(sp, c["full_prompt"], c["max_len"])
@@ -262,12 +287,19 @@ def prompt_cases(blob):
 
 
 def main():
-    OUT.mkdir(parents=True, exist_ok=True)
-    ms = models()
+    if sys.argv[1:2] == ["--nfkc"] and len(sys.argv) == 3:
+        out = Path(sys.argv[2])
+        ms = {**models(), **nfkc_models()}
+    elif len(sys.argv) == 1:
+        out = FIXTURES / "spm"
+        ms = models()
+    else:
+        sys.exit(f"usage: {sys.argv[0]} [--nfkc DIR]")
+    out.mkdir(parents=True, exist_ok=True)
     cases = texts()
     ids = {}
     for name, blob in ms.items():
-        (OUT / f"{name}.model").write_bytes(blob)
+        (out / f"{name}.model").write_bytes(blob)
         sp = spm.SentencePieceProcessor(model_proto=blob)
         ids[name] = {
             "bos_id": sp.bos_id(),
@@ -283,9 +315,9 @@ def main():
         "models": ids,
         "prompts_bpe_paligemma": prompt_cases(ms["bpe_paligemma"]),
     }
-    (OUT / "cases.json").write_text(json.dumps(fixture, ensure_ascii=False, separators=(",", ":")) + "\n")
+    (out / "cases.json").write_text(json.dumps(fixture, ensure_ascii=False, separators=(",", ":")) + "\n")
     sizes = ", ".join(f"{n} {len(b)} B" for n, b in ms.items())
-    print(f"wrote {len(cases)} cases for {len(ms)} models to {OUT} ({sizes})")
+    print(f"wrote {len(cases)} cases for {len(ms)} models to {out} ({sizes})")
 
 
 if __name__ == "__main__":

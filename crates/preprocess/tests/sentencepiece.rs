@@ -10,8 +10,13 @@ use std::path::PathBuf;
 use serde_json::Value;
 use vla_preprocess::*;
 
+/// `VLA_SPM_FIXTURES` points at a directory from `make_spm_fixtures.py --nfkc`
+/// (the committed models plus large nmt_nfkc ones); default: the committed fixtures.
 fn spm_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/spm")
+    match std::env::var_os("VLA_SPM_FIXTURES") {
+        Some(dir) => PathBuf::from(dir),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/spm"),
+    }
 }
 
 fn cases() -> Value {
