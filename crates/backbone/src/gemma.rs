@@ -4,6 +4,7 @@
 
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
+use serde::{Deserialize, Serialize};
 
 use crate::activation::gelu_tanh_mul;
 use crate::attention::{attend, AttentionObserver, KvBlock};
@@ -11,7 +12,10 @@ use crate::linear::Linear;
 use crate::norm::{gated_residual, Norm};
 use crate::rope::RopeTable;
 
-#[derive(Debug, Clone, PartialEq)]
+/// The decoder's sizes; as JSON (a checkpoint's `"architecture"` entries) the two constants
+/// Gemma always uses may be left out.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
 pub struct GemmaConfig {
     pub width: usize,
     pub depth: usize,
@@ -19,11 +23,21 @@ pub struct GemmaConfig {
     pub num_heads: usize,
     pub num_kv_heads: usize,
     pub head_dim: usize,
+    #[serde(default = "GemmaConfig::default_rms_norm_eps")]
     pub rms_norm_eps: f64,
+    #[serde(default = "GemmaConfig::default_rope_theta")]
     pub rope_theta: f32,
 }
 
 impl GemmaConfig {
+    fn default_rms_norm_eps() -> f64 {
+        1e-6
+    }
+
+    fn default_rope_theta() -> f32 {
+        10_000.0
+    }
+
     fn new(width: usize, mlp_dim: usize) -> Self {
         Self {
             width,
@@ -32,8 +46,8 @@ impl GemmaConfig {
             num_heads: 8,
             num_kv_heads: 1,
             head_dim: 256,
-            rms_norm_eps: 1e-6,
-            rope_theta: 10_000.0,
+            rms_norm_eps: Self::default_rms_norm_eps(),
+            rope_theta: Self::default_rope_theta(),
         }
     }
 

@@ -3,12 +3,16 @@
 
 use candle_core::{DType, Module, Result, Tensor};
 use candle_nn::{LayerNorm, VarBuilder};
+use serde::{Deserialize, Serialize};
 
 use crate::activation::gelu_tanh;
 use crate::attention::{attend, KvBlock};
 use crate::linear::Linear;
 
-#[derive(Debug, Clone, PartialEq)]
+/// The vision tower's sizes, named as in HF's `SiglipVisionConfig`; as JSON the layer-norm
+/// epsilon (SigLIP's 1e-6) may be left out.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
 pub struct SiglipConfig {
     pub hidden_size: usize,
     pub intermediate_size: usize,
@@ -16,10 +20,15 @@ pub struct SiglipConfig {
     pub num_attention_heads: usize,
     pub patch_size: usize,
     pub image_size: usize,
+    #[serde(default = "SiglipConfig::default_layer_norm_eps")]
     pub layer_norm_eps: f64,
 }
 
 impl SiglipConfig {
+    fn default_layer_norm_eps() -> f64 {
+        1e-6
+    }
+
     /// So400m/14 at 224 px, as PaliGemma uses it.
     pub fn so400m_patch14_224() -> Self {
         Self {
@@ -29,7 +38,7 @@ impl SiglipConfig {
             num_attention_heads: 16,
             patch_size: 14,
             image_size: 224,
-            layer_norm_eps: 1e-6,
+            layer_norm_eps: Self::default_layer_norm_eps(),
         }
     }
 

@@ -7,6 +7,7 @@
 //!   "vision": {hidden_size, intermediate_size, num_hidden_layers, num_attention_heads,
 //!              patch_size, image_size}}`.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::Deserialize;
@@ -72,40 +73,54 @@ struct RawConfig {
     tokenizer_max_length: Option<usize>,
     min_period: Option<f64>,
     max_period: Option<f64>,
-    input_features: Option<serde_json::Map<String, Value>>,
-    output_features: Option<serde_json::Map<String, Value>>,
+    input_features: Option<BTreeMap<String, Feature>>,
+    output_features: Option<BTreeMap<String, Feature>>,
     architecture: Option<Architecture>,
 }
 
+/// One entry of `input_features` / `output_features` (lerobot's `PolicyFeature`).
+#[derive(Deserialize)]
+struct Feature {
+    #[serde(rename = "type")]
+    kind: Option<String>,
+    #[serde(default)]
+    shape: Vec<usize>,
+}
+
+/// The `"architecture"` object: the backbone's own config types, so the schema is theirs.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Architecture {
-    vlm: Option<DecoderSizes>,
-    expert: Option<DecoderSizes>,
-    vision: Option<VisionSizes>,
+    vlm: Option<VlmArchitecture>,
+    expert: Option<GemmaConfig>,
+    vision: Option<SiglipConfig>,
 }
 
+/// `architecture.vlm`: the language model's decoder plus its vocabulary.
 #[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct DecoderSizes {
-    width: usize,
-    depth: usize,
-    mlp_dim: usize,
-    num_heads: usize,
-    num_kv_heads: usize,
-    head_dim: usize,
+#[serde(try_from = "serde_json::Map<String, Value>")]
+struct VlmArchitecture {
+    decoder: GemmaConfig,
     vocab_size: Option<usize>,
 }
 
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct VisionSizes {
-    hidden_size: usize,
-    intermediate_size: usize,
-    num_hidden_layers: usize,
-    num_attention_heads: usize,
-    patch_size: usize,
-    image_size: usize,
+impl TryFrom<serde_json::Map<String, Value>> for VlmArchitecture {
+    type Error = String;
+
+    fn try_from(mut map: serde_json::Map<String, Value>) -> Result<Self, String> {
+        let vocab_size = match map.remove("vocab_size") {
+            None => None,
+            Some(v) => Some(serde_json::from_value(v).map_err(|e| format!("vocab_size: {e}"))?),
+        };
+        let decoder = serde_path_to_error::deserialize(Value::Object(map)).map_err(|e| {
+            let at = e.path().to_string();
+            format!("{at}: {}", e.into_inner())
+        })?;
+        Ok(Self {
+            decoder,
+            vocab_size,
+        })
+    }
 }
 
 fn gemma_variant(
@@ -125,27 +140,6 @@ fn gemma_variant(
     }
 }
 
-fn apply_sizes(base: &GemmaConfig, sizes: &DecoderSizes) -> GemmaConfig {
-    GemmaConfig {
-        width: sizes.width,
-        depth: sizes.depth,
-        mlp_dim: sizes.mlp_dim,
-        num_heads: sizes.num_heads,
-        num_kv_heads: sizes.num_kv_heads,
-        head_dim: sizes.head_dim,
-        ..base.clone()
-    }
-}
-
-fn feature_shape(value: &Value) -> Option<Vec<usize>> {
-    value
-        .get("shape")?
-        .as_array()?
-        .iter()
-        .map(|d| d.as_u64().map(|d| d as usize))
-        .collect()
-}
-
 impl ModelConfig {
     pub fn from_file(path: &Path) -> Result<Self, CheckpointError> {
         let text = std::fs::read_to_string(path).map_err(|source| CheckpointError::Io {
@@ -161,7 +155,16 @@ impl ModelConfig {
             path: path.to_path_buf(),
             reason,
         };
-        let raw: RawConfig = serde_json::from_str(text).map_err(|e| bad(e.to_string()))?;
+        let de = &mut serde_json::Deserializer::from_str(text);
+        let raw: RawConfig = serde_path_to_error::deserialize(de).map_err(|e| {
+            let at = e.path().to_string();
+            let error = e.into_inner();
+            if at == "." {
+                bad(error.to_string())
+            } else {
+                bad(format!("{at}: {error}"))
+            }
+        })?;
         if let Some(kind) = &raw.kind {
             if kind != "pi05" {
                 return Err(bad(format!(
@@ -191,48 +194,32 @@ impl ModelConfig {
                 }
             }
         }
-        if let Some(arch) = &raw.architecture {
-            if let Some(sizes) = &arch.vlm {
-                vlm = apply_sizes(&vlm, sizes);
-                vocab_size = sizes.vocab_size.unwrap_or(vocab_size);
+        if let Some(arch) = raw.architecture {
+            if let Some(arch_vlm) = arch.vlm {
+                vlm = arch_vlm.decoder;
+                vocab_size = arch_vlm.vocab_size.unwrap_or(vocab_size);
             }
-            if let Some(sizes) = &arch.expert {
-                expert = apply_sizes(&expert, sizes);
-            }
-            if let Some(v) = &arch.vision {
-                vision = SiglipConfig {
-                    hidden_size: v.hidden_size,
-                    intermediate_size: v.intermediate_size,
-                    num_hidden_layers: v.num_hidden_layers,
-                    num_attention_heads: v.num_attention_heads,
-                    patch_size: v.patch_size,
-                    image_size: v.image_size,
-                    layer_norm_eps: vision.layer_norm_eps,
-                };
-            }
+            expert = arch.expert.unwrap_or(expert);
+            vision = arch.vision.unwrap_or(vision);
         }
         let cameras = raw
             .input_features
             .iter()
             .flatten()
-            .filter(|(_, v)| v.get("type").and_then(Value::as_str) == Some("VISUAL"))
-            .map(|(name, v)| CameraFeature {
+            .filter(|(_, f)| f.kind.as_deref() == Some("VISUAL"))
+            .map(|(name, f)| CameraFeature {
                 name: name.clone(),
-                shape: feature_shape(v).unwrap_or_default(),
+                shape: f.shape.clone(),
             })
             .collect();
-        let state_dim = raw
-            .input_features
-            .as_ref()
-            .and_then(|f| f.get("observation.state"))
-            .and_then(feature_shape)
-            .and_then(|s| s.first().copied());
-        let action_dim = raw
-            .output_features
-            .as_ref()
-            .and_then(|f| f.get("action"))
-            .and_then(feature_shape)
-            .and_then(|s| s.first().copied());
+        let first_dim = |features: &Option<BTreeMap<String, Feature>>, name: &str| {
+            features
+                .as_ref()
+                .and_then(|f| f.get(name))
+                .and_then(|f| f.shape.first().copied())
+        };
+        let state_dim = first_dim(&raw.input_features, "observation.state");
+        let action_dim = first_dim(&raw.output_features, "action");
 
         let cfg = Self {
             vision,
@@ -304,5 +291,48 @@ impl ModelConfig {
 
     pub fn image_tokens(&self) -> usize {
         self.vision.num_patches()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn error_of(json: &str) -> String {
+        ModelConfig::from_json(json, Path::new("ckpt/config.json"))
+            .unwrap_err()
+            .to_string()
+    }
+
+    const VLM: &str = r#""width": 64, "depth": 2, "mlp_dim": 128, "num_heads": 2, "num_kv_heads": 1, "head_dim": 32"#;
+
+    #[test]
+    fn architecture_errors_name_the_entry() {
+        let typo = format!(r#"{{"architecture": {{"vlm": {{{VLM}, "widht": 3}}}}}}"#);
+        let e = error_of(&typo);
+        assert!(
+            e.contains("ckpt/config.json") && e.contains("architecture.vlm") && e.contains("widht"),
+            "{e}"
+        );
+        let wrong_type = r#"{"architecture": {"expert": {"width": "wide"}}}"#;
+        let e = error_of(wrong_type);
+        assert!(e.contains("architecture.expert.width"), "{e}");
+        let unknown_block = r#"{"architecture": {"vision_tower": {}}}"#;
+        assert!(error_of(unknown_block).contains("vision_tower"));
+        let bad_feature =
+            r#"{"input_features": {"observation.state": {"type": "STATE", "shape": [-1]}}}"#;
+        assert!(error_of(bad_feature).contains("input_features.observation.state.shape"));
+    }
+
+    #[test]
+    fn architecture_sizes_replace_the_variant_tables() {
+        let json = format!(
+            r#"{{"architecture": {{"vlm": {{{VLM}, "vocab_size": 300}}, "expert": {{{VLM}}}}}}}"#
+        );
+        let cfg = ModelConfig::from_json(&json, Path::new("config.json")).unwrap();
+        assert_eq!((cfg.vlm.width, cfg.vlm.depth, cfg.vocab_size), (64, 2, 300));
+        assert_eq!(cfg.vlm.rms_norm_eps, GemmaConfig::gemma_2b().rms_norm_eps);
+        assert_eq!(cfg.expert.mlp_dim, 128);
+        assert_eq!(cfg.vision, SiglipConfig::so400m_patch14_224());
     }
 }

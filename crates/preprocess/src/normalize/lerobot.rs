@@ -1,0 +1,139 @@
+//! lerobot 0.6.1's processor files: `policy_preprocessor.json` / `policy_postprocessor.json`
+//! list processor steps; the (un)normaliser step names a `state_file` safetensors holding
+//! `<feature>.<stat>` tensors (e.g. `observation.state.q01`, `action.q99`). Math as
+//! `_NormalizationMixin._apply_transform`, in float32.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::Deserialize;
+
+use super::stats::{bad, read_json, FeatureStats, Flavor, NormMode};
+use crate::error::Result;
+
+#[derive(Deserialize)]
+struct ProcessorFile {
+    steps: Vec<ProcessorStep>,
+}
+
+#[derive(Deserialize)]
+struct ProcessorStep {
+    registry_name: Option<String>,
+    /// Only the (un)normaliser steps' configs are read; others may hold anything.
+    config: Option<serde_json::Value>,
+    state_file: Option<String>,
+}
+
+#[derive(Deserialize)]
+struct NormalizerConfig {
+    eps: Option<f64>,
+    #[serde(default)]
+    norm_map: BTreeMap<String, NormMode>,
+    #[serde(default)]
+    features: BTreeMap<String, FeatureSpec>,
+}
+
+#[derive(Deserialize)]
+struct FeatureSpec {
+    #[serde(rename = "type")]
+    kind: Option<String>,
+}
+
+/// One feature's stats from the processor file `config_path`'s step `registry_name`: the
+/// feature of type `feature_type` (`preferred_key` if several), `None` where lerobot skips
+/// normalisation (no such step, IDENTITY, no saved stats).
+pub(super) fn load_feature(
+    dir: &Path,
+    config_path: &Path,
+    registry_name: &str,
+    feature_type: &str,
+    preferred_key: &str,
+) -> Result<Option<FeatureStats>> {
+    let file: ProcessorFile = read_json(config_path)?;
+    let Some((index, step)) = file
+        .steps
+        .iter()
+        .enumerate()
+        .find(|(_, s)| s.registry_name.as_deref() == Some(registry_name))
+    else {
+        return Ok(None);
+    };
+    let config = step
+        .config
+        .clone()
+        .ok_or_else(|| bad(config_path, "config", "missing in normaliser step"))?;
+    let config: NormalizerConfig = serde_path_to_error::deserialize(config).map_err(|e| {
+        let key = format!("steps[{index}].config.{}", e.path());
+        bad(config_path, &key, e.into_inner().to_string())
+    })?;
+    let eps = config.eps.unwrap_or(1e-8) as f32;
+    let mode = config
+        .norm_map
+        .get(feature_type)
+        .copied()
+        .unwrap_or(NormMode::Identity);
+    // The feature key: the one of this type, preferring the standard name.
+    let mut keys: Vec<&str> = config
+        .features
+        .iter()
+        .filter(|(_, f)| f.kind.as_deref() == Some(feature_type))
+        .map(|(k, _)| k.as_str())
+        .collect();
+    keys.sort_by_key(|k| *k != preferred_key);
+    let key = keys.first().copied().unwrap_or(preferred_key);
+    let Some((sa, sb)) = mode.stat_names() else {
+        return Ok(None);
+    };
+    let Some(file) = &step.state_file else {
+        return Ok(None); // no stats saved: lerobot skips normalisation
+    };
+    let st_path = dir.join(file);
+    let bytes = std::fs::read(&st_path).map_err(|e| bad(&st_path, "-", e.to_string()))?;
+    let tensors = safetensors::SafeTensors::deserialize(&bytes)
+        .map_err(|e| bad(&st_path, "-", e.to_string()))?;
+    // lerobot would silently skip a feature whose stats are absent; a π0.5 checkpoint
+    // configured for quantiles without them is broken, so say so.
+    let read = |stat: &str| -> Result<Vec<f64>> {
+        let name = format!("{key}.{stat}");
+        let t = tensors.tensor(&name).map_err(|_| {
+            bad(
+                &st_path,
+                &name,
+                format!("missing; {mode:?} normalisation needs {sa} and {sb}"),
+            )
+        })?;
+        let data = t.data();
+        Ok(match t.dtype() {
+            safetensors::Dtype::F32 => data
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64)
+                .collect(),
+            safetensors::Dtype::F64 => data
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
+                .collect(),
+            other => {
+                return Err(bad(
+                    &st_path,
+                    &name,
+                    format!("dtype {other:?} not supported (want F32 or F64)"),
+                ))
+            }
+        })
+    };
+    let (a, b) = (read(sa)?, read(sb)?);
+    if a.len() != b.len() {
+        return Err(bad(
+            &st_path,
+            key,
+            format!("{sa} has {} values, {sb} has {}", a.len(), b.len()),
+        ));
+    }
+    Ok(Some(FeatureStats {
+        mode,
+        flavor: Flavor::Lerobot { eps },
+        a,
+        b,
+        origin: st_path.display().to_string(),
+    }))
+}
