@@ -48,6 +48,14 @@ impl<'a> From<&'a mut [f32]> for Output<'a> {
 /// The output pointer handed to parallel tasks that each write disjoint parts of it.
 #[derive(Clone, Copy)]
 pub(crate) struct SendPtr(pub(crate) *mut f32);
+impl SendPtr {
+    /// The pointer. A method rather than the field, so that a closure using it captures the
+    /// whole (Send) SendPtr and not the bare (non-Send) pointer field.
+    pub(crate) fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
 // SAFETY: every task holding a copy writes only its own, disjoint elements.
 unsafe impl Send for SendPtr {}
 unsafe impl Sync for SendPtr {}

@@ -1,6 +1,10 @@
 //! The AVX-512 dot-product tiles: an R × C tile (R ≤ MR activation rows, C ≤ NR weight
 //! rows) of full-K dot products, f32 FMAs or AVX512-BF16 `vdpbf16ps`, reduced horizontally
 //! once at the end of K.
+//!
+//! The loops index the register arrays by tile row and column on purpose: their bounds are
+//! the const tile sizes, so each tile shape unrolls into straight-line code.
+#![allow(clippy::needless_range_loop)]
 
 use std::arch::x86_64::*;
 

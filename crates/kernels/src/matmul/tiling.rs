@@ -36,9 +36,7 @@ pub(crate) fn for_each_column_block(
     let rows = block_rows(n, k, weight_bytes);
     let out = SendPtr(y);
     (0..n.div_ceil(rows)).into_par_iter().for_each(|index| {
-        // Moves the whole SendPtr into the closure (a bare field capture would not be Send).
-        let out = out;
         let n0 = index * rows;
-        block(out.0, n0, (n0 + rows).min(n));
+        block(out.get(), n0, (n0 + rows).min(n));
     });
 }
