@@ -432,7 +432,7 @@ mod tests {
                 logical_prefix_len: prefix,
                 kept: (0..prefix).collect(),
                 language: 4..10,
-                camera_slots: vec![0..4],
+                camera_slots: std::iter::once(0..4).collect(),
                 token_slots: 4..10,
             },
         };

@@ -90,7 +90,8 @@ fn capture_f32_with_prefix_keys_gives_the_same_horizon() {
 #[test]
 fn bad_attention_files_are_one_line_errors() {
     let dir = tempfile::tempdir().unwrap();
-    let cases: Vec<(&str, Box<dyn Fn(&Path)>, &str)> = vec![
+    type MakeFile = Box<dyn Fn(&Path)>;
+    let cases: Vec<(&str, MakeFile, &str)> = vec![
         ("missing.npy", Box::new(|_| {}), "cannot read"),
         (
             "text.npy",

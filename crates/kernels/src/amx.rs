@@ -154,7 +154,20 @@ pub unsafe fn matmul_bf16(
             let t1 = (t0 + per_task).min(panels);
             // SAFETY: AMX is available (asserted above); the task writes only y's columns
             // t0·16..t1·16, and every pointer stays inside x, w and y as sized by m, n, k.
-            unsafe { column_tiles(&xa, w, prepacked, out.get(), m, n, k, kp, t0 * TILE, t1 * TILE) };
+            unsafe {
+                column_tiles(
+                    &xa,
+                    w,
+                    prepacked,
+                    out.get(),
+                    m,
+                    n,
+                    k,
+                    kp,
+                    t0 * TILE,
+                    t1 * TILE,
+                )
+            };
         });
 }
 

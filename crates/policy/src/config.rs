@@ -283,7 +283,9 @@ impl ModelConfig {
             return Err("expert width must be even (sine-cosine time embedding)".into());
         }
         let vis = &self.vision;
-        if vis.image_size % vis.patch_size != 0 || vis.hidden_size % vis.num_attention_heads != 0 {
+        if !vis.image_size.is_multiple_of(vis.patch_size)
+            || !vis.hidden_size.is_multiple_of(vis.num_attention_heads)
+        {
             return Err("vision image_size must be a multiple of patch_size, hidden_size of num_attention_heads".into());
         }
         Ok(())

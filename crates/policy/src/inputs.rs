@@ -129,7 +129,7 @@ impl RawInputs {
             .map(|b| i64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]))
             .collect();
         let token_mask = file.mask("token_mask", Some(&token_shape))?;
-        let noise = if file.st.names().iter().any(|n| *n == "noise") {
+        let noise = if file.st.names().contains(&"noise") {
             let (shape, values) = file.f32s("noise", None)?;
             Some(Tensor::from_vec(values, shape, device)?)
         } else {
