@@ -32,8 +32,8 @@ const TILE: usize = 16;
 /// bf16 values of K that one tile row holds (64 bytes).
 const TILE_K: usize = 32;
 /// K per chunk. C tiles travel to and from y once per chunk and a weight panel of 32 rows ×
-/// KC (128 KiB) stays in L2 while the activation tiles pass it; 2048 ran faster than 512 and
-/// 1024 at the prefix's shapes (`cargo bench -p vla-benches --bench matmul`).
+/// KC (128 KiB) stays in L2 while the activation tiles pass it; the README's speed notes say
+/// how the smaller choices compared (`cargo bench -p vla-benches --bench matmul`).
 const KC: usize = 2048;
 
 /// Whether this CPU and kernel let the process use AMX bf16 tiles. Asks Linux for the tile

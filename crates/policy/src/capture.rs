@@ -87,7 +87,7 @@ pub struct AttentionCapture {
     pub weights: Vec<f32>,
     /// The action-key columns alone, (steps, layers, heads, chunk, chunk), copied while the
     /// rows were hot: the horizon decision reads only these, and gathering them afterwards
-    /// from the full-size capture (~30 MB per step) costs milliseconds of cache misses.
+    /// from the full-size capture (tens of MB per step) is a pass of cache misses.
     pub action_weights: Vec<f32>,
     pub layout: KeyLayout,
 }

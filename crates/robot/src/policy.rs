@@ -75,7 +75,7 @@ impl RobotPolicy {
         if tokenizer.is_none() && !tokenizer_path.is_file() {
             // Published π0.5 checkpoints do not ship PaliGemma's tokenizer; say where it is.
             return Err(PolicyError::Input(format!(
-                "{} has no tokenizer.json: pass --tokenizer PATH (PaliGemma's tokenizer.json, from google/paligemma-3b-pt-224)",
+                "{} has no tokenizer.json: pass --tokenizer PATH (PaliGemma's tokenizer.json, from google/paligemma-3b-pt-224, or openpi's paligemma_tokenizer.model)",
                 dir.display()
             )));
         }

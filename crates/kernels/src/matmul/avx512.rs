@@ -197,7 +197,7 @@ unsafe fn tile_bf16<const R: usize, const C: usize>(
 /// activation row, K cut into slices of `kc` so that an activation tile stays in L1 while
 /// the block's weight rows (in L2) pass it; the first slice stores its sums, the others
 /// add theirs. A macro rather than a function taking the tile kernel, because the closure
-/// version measured ~20 % slower (the kernel call is no longer inlined per tile shape).
+/// version is slower (the kernel call is no longer inlined per tile shape).
 macro_rules! for_each_tile {
     ($kernel:ident, $x:expr, $w:expr, $y:expr, $m:expr, $n:expr, $k:expr, $n0:expr, $n1:expr, $kc:expr) => {{
         let (x, w, y, m, n, k, kc) = ($x, $w, $y, $m, $n, $k, $kc);
