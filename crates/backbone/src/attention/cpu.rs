@@ -5,14 +5,13 @@
 use candle_core::{bail, DType, Result, Tensor};
 use vla_kernels::attention::{probabilities, weighted_values, Shape};
 
-use super::KvBlock;
 use crate::host::f32_values;
 
-/// `q` (B, heads, Lq, D) over `blocks` (keys and values (B or 1, kv_heads, T, D)), all f32
-/// on the CPU. Returns (B, Lq, heads·D).
+/// `q` (B, heads, Lq, D) over `blocks` (each a block's keys and values, (B or 1, kv_heads, T,
+/// D)), all f32 on the CPU. Returns (B, Lq, heads·D).
 pub(super) fn attend(
     q: &Tensor,
-    blocks: &[&KvBlock],
+    blocks: &[(&Tensor, &Tensor)],
     scale: f64,
     mut edit_probs: impl FnMut(Tensor) -> Result<Tensor>,
 ) -> Result<Tensor> {
@@ -22,7 +21,7 @@ pub(super) fn attend(
     };
     let block_dims = blocks
         .iter()
-        .map(|b| Ok((dims(&b.k)?, dims(&b.v)?)))
+        .map(|(k, v)| Ok((dims(k)?, dims(v)?)))
         .collect::<Result<Vec<_>>>()?;
     let shape = Shape::new(dims(q)?, &block_dims).map_err(candle_core::Error::wrap)?;
     if shape.queries == 0 || shape.head_dim == 0 {
@@ -31,8 +30,8 @@ pub(super) fn attend(
     }
 
     let q = q.contiguous()?;
-    let keys = contiguous(blocks.iter().map(|b| &b.k))?;
-    let values = contiguous(blocks.iter().map(|b| &b.v))?;
+    let keys = contiguous(blocks.iter().map(|(k, _)| *k))?;
+    let values = contiguous(blocks.iter().map(|(_, v)| *v))?;
 
     let probs = {
         let q_guard = q.storage_and_layout();
@@ -84,6 +83,17 @@ mod tests {
 
     use super::super::{attend_with_tensor_ops, KvBlock};
 
+    /// The in-place path on KvBlocks, as `attend` calls it.
+    fn attend(
+        q: &Tensor,
+        blocks: &[&KvBlock],
+        scale: f64,
+        edit: impl FnMut(Tensor) -> candle_core::Result<Tensor>,
+    ) -> candle_core::Result<Tensor> {
+        let pairs: Vec<_> = blocks.iter().map(|b| (&b.k, &b.v)).collect();
+        super::attend(q, &pairs, scale, edit)
+    }
+
     fn rand(shape: &[usize], seed: u64) -> Tensor {
         let n: usize = shape.iter().product();
         let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
@@ -133,7 +143,7 @@ mod tests {
             let own = block(batch, kv_heads, lq, d, 30);
             let blocks = [&shared, &empty, &own];
             let (mut seen_fast, mut seen_ops) = (None, None);
-            let fast = super::attend(&q, &blocks, 0.3, |p| {
+            let fast = attend(&q, &blocks, 0.3, |p| {
                 seen_fast = Some(p.clone());
                 Ok(p)
             })
@@ -165,7 +175,7 @@ mod tests {
         let q = rand(&[1, heads, lq, d], 5);
         let own = block(1, 1, 6, d, 6);
         let uniform = |p: Tensor| p.ones_like()? / 6.0;
-        let fast = super::attend(&q, &[&own], 1.0, uniform).unwrap();
+        let fast = attend(&q, &[&own], 1.0, uniform).unwrap();
         let ops = attend_with_tensor_ops(&q, &[&own], 1.0, uniform).unwrap();
         assert!(max_diff(&fast, &ops) < 1e-6);
         // Uniform attention averages the values: every head of every query gets the mean.
@@ -186,7 +196,7 @@ mod tests {
     #[test]
     fn no_queries_give_an_empty_output() {
         let q = rand(&[1, 8, 0, 16], 1);
-        let out = super::attend(&q, &[&block(1, 1, 5, 16, 2)], 1.0, Ok).unwrap();
+        let out = attend(&q, &[&block(1, 1, 5, 16, 2)], 1.0, Ok).unwrap();
         assert_eq!(out.dims(), [1, 0, 128]);
     }
 
@@ -194,11 +204,11 @@ mod tests {
     fn mismatched_blocks_are_an_error() {
         let q = rand(&[1, 4, 3, 8], 1);
         let wrong_dim = block(1, 1, 5, 7, 2);
-        let err = super::attend(&q, &[&wrong_dim], 1.0, Ok).unwrap_err();
+        let err = attend(&q, &[&wrong_dim], 1.0, Ok).unwrap_err();
         assert!(err.to_string().contains("does not fit"), "{err}");
-        let err = super::attend(&q, &[&block(1, 3, 5, 8, 2)], 1.0, Ok).unwrap_err();
+        let err = attend(&q, &[&block(1, 3, 5, 8, 2)], 1.0, Ok).unwrap_err();
         assert!(err.to_string().contains("cannot share"), "{err}");
-        let bad_edit = super::attend(&q, &[&block(1, 1, 5, 8, 2)], 1.0, |p| p.narrow(3, 0, 2));
+        let bad_edit = attend(&q, &[&block(1, 1, 5, 8, 2)], 1.0, |p| p.narrow(3, 0, 2));
         assert!(bad_edit.unwrap_err().to_string().contains("replaced"));
     }
 }

@@ -59,7 +59,8 @@ pub fn attend(
 ) -> Result<Tensor> {
     let on_cpu_f32 = |t: &Tensor| t.device().is_cpu() && t.dtype() == DType::F32;
     if on_cpu_f32(q) && blocks.iter().all(|b| on_cpu_f32(&b.k) && on_cpu_f32(&b.v)) {
-        return cpu::attend(q, blocks, scale, edit_probs);
+        let pairs: Vec<_> = blocks.iter().map(|b| (&b.k, &b.v)).collect();
+        return cpu::attend(q, &pairs, scale, edit_probs);
     }
     attend_with_tensor_ops(q, blocks, scale, edit_probs)
 }
