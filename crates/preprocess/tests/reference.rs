@@ -2,6 +2,8 @@
 //! tools/preprocess/make_fixtures.py (openpi_client + tokenizers) and
 //! tools/preprocess/make_lerobot_fixtures.py (lerobot 0.6.1 + transformers).
 
+mod common;
+
 use std::path::PathBuf;
 
 use serde_json::Value;
@@ -112,21 +114,7 @@ fn prompts_match_reference_tokenizer() {
             c["full_prompt"].as_str().unwrap()
         );
         let got = tok.encode(task, &state).unwrap();
-        let want: Vec<i64> = c["tokens"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_i64().unwrap())
-            .collect();
-        let mask: Vec<bool> = c["mask"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_bool().unwrap())
-            .collect();
-        assert_eq!(got.tokens, want, "{task:?}");
-        assert_eq!(got.mask, mask, "{task:?}");
-        assert_eq!(got.truncated, c["truncated"].as_bool().unwrap(), "{task:?}");
+        common::assert_tokenized_as(&got, c, task);
         assert_eq!(got.tokens.len(), max_len);
         assert_eq!(got.tokens[0], 2, "BOS first");
         assert_eq!(got.warning(max_len).is_some(), got.truncated);

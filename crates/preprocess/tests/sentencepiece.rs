@@ -5,6 +5,8 @@
 //! flip one spec flag, no-byte-fallback and unigram models) and records
 //! `encode(text, out_type=int)` for a few hundred strings.
 
+mod common;
+
 use std::path::PathBuf;
 
 use serde_json::Value;
@@ -103,21 +105,7 @@ fn prompt_tokenizer_takes_a_model_file_like_openpi() {
             .collect();
         let task = c["task"].as_str().unwrap();
         let got = tok.encode(task, &state).unwrap();
-        let want: Vec<i64> = c["tokens"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_i64().unwrap())
-            .collect();
-        let mask: Vec<bool> = c["mask"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_bool().unwrap())
-            .collect();
-        assert_eq!(got.tokens, want, "{task:?}");
-        assert_eq!(got.mask, mask, "{task:?}");
-        assert_eq!(got.truncated, c["truncated"].as_bool().unwrap(), "{task:?}");
+        common::assert_tokenized_as(&got, c, task);
     }
 }
 
