@@ -47,7 +47,7 @@ pub enum PreprocessError {
     #[error("cannot load SentencePiece model {path}: {source}")]
     SentencePiece {
         path: PathBuf,
-        source: crate::sentencepiece::SpmError,
+        source: crate::sentencepiece::error::SpmError,
     },
 
     #[error("tokenizer failed to encode the prompt: {0}")]

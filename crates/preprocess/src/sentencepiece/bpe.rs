@@ -7,7 +7,8 @@ use std::cmp::Ordering;
 use std::collections::{BinaryHeap, HashMap};
 
 use super::normalizer::one_char_len;
-use super::{PieceType, SentencePiece, Span};
+use super::proto::PieceType;
+use super::vocab::{Span, Vocab};
 
 struct Symbol {
     /// Neighbours in the linked list of live symbols.
@@ -55,7 +56,7 @@ impl PartialEq for Pair {
 
 impl Eq for Pair {}
 
-pub(crate) fn encode(m: &SentencePiece, text: &[u8]) -> Vec<Span> {
+pub(crate) fn encode(m: &Vocab, text: &[u8]) -> Vec<Span> {
     let mut symbols: Vec<Symbol> = Vec::with_capacity(text.len());
     let mut pos = 0;
     while pos < text.len() {
@@ -140,7 +141,7 @@ pub(crate) fn encode(m: &SentencePiece, text: &[u8]) -> Vec<Span> {
 /// Emit `text[start..end]`, splitting UNUSED pieces back into the parts they
 /// were merged from (recursively, since a part may be UNUSED too).
 fn resegment(
-    m: &SentencePiece,
+    m: &Vocab,
     text: &[u8],
     rev_merge: &HashMap<&[u8], usize>,
     start: usize,

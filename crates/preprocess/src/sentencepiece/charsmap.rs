@@ -7,7 +7,7 @@
 //! The trie is read with bounds checks everywhere: the C++ reader trusts the
 //! file, but a corrupt file here must give a wrong answer at worst, never a panic.
 
-use super::SpmError;
+use super::error::SpmError;
 
 /// The reference keeps only this many prefix matches per position.
 const MAX_TRIE_RESULTS: usize = 32;

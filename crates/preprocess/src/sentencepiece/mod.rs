@@ -15,63 +15,20 @@
 
 mod bpe;
 mod charsmap;
+pub(crate) mod error;
 mod normalizer;
 mod proto;
 mod unigram;
+mod vocab;
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 use std::path::Path;
 
 use crate::error::{PreprocessError, Result};
+pub use error::SpmError;
 use normalizer::Normalizer;
 use proto::PieceType;
-
-/// Why a `.model` file cannot be used. Each message says what to do.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum SpmError {
-    #[error("not a SentencePiece model: {what} at byte {offset} (truncated or corrupt file?); re-download the tokenizer .model")]
-    Corrupt { offset: usize, what: &'static str },
-
-    #[error("SentencePiece model type {0} is not supported (only BPE and unigram); pass the tokenizer as a HF tokenizer.json instead")]
-    UnsupportedModelType(&'static str),
-
-    #[error("invalid SentencePiece model: {0}; re-download the tokenizer .model")]
-    Invalid(String),
-}
-
-/// A piece of the normalized text and its id.
-pub(crate) struct Span {
-    start: usize,
-    end: usize,
-    id: u32,
-}
-
-/// User-defined symbols: matched greedily (longest first) as one unit, before
-/// normalization and segmentation see the text.
-#[derive(Default)]
-pub(crate) struct UserSymbols {
-    set: HashSet<Vec<u8>>,
-    /// Distinct symbol lengths, longest first.
-    lens: Vec<usize>,
-}
-
-impl UserSymbols {
-    fn insert(&mut self, s: &[u8]) {
-        self.set.insert(s.to_vec());
-        if !self.lens.contains(&s.len()) {
-            self.lens.push(s.len());
-            self.lens.sort_unstable_by(|a, b| b.cmp(a));
-        }
-    }
-
-    /// Byte length of the longest user-defined symbol that `s` starts with.
-    pub(crate) fn longest_prefix(&self, s: &[u8]) -> Option<usize> {
-        self.lens
-            .iter()
-            .copied()
-            .find(|&n| n <= s.len() && self.set.contains(&s[..n]))
-    }
-}
+use vocab::{UserSymbols, Vocab};
 
 enum Kind {
     Bpe,
@@ -81,15 +38,8 @@ enum Kind {
 /// A loaded SentencePiece model, ready to encode.
 pub struct SentencePiece {
     kind: Kind,
-    /// NORMAL, USER_DEFINED and UNUSED pieces: what segmentation may produce.
-    pieces: HashMap<Vec<u8>, u32>,
-    /// CONTROL, UNKNOWN and BYTE pieces: looked up first by `piece_to_id`.
-    reserved: HashMap<Vec<u8>, u32>,
-    types: Vec<PieceType>,
-    scores: Vec<f32>,
-    users: UserSymbols,
+    vocab: Vocab,
     normalizer: Normalizer,
-    unk_id: u32,
     /// Ids of `<0x00>`..`<0xFF>` when the model has byte fallback.
     byte_ids: Option<Box<[u32; 256]>>,
     bos_id: Option<u32>,
@@ -194,13 +144,15 @@ impl SentencePiece {
 
         let mut sp = Self {
             kind: Kind::Bpe,
-            types: model.pieces.iter().map(|p| p.kind).collect(),
-            scores: model.pieces.iter().map(|p| p.score).collect(),
-            pieces,
-            reserved,
-            users,
+            vocab: Vocab {
+                types: model.pieces.iter().map(|p| p.kind).collect(),
+                scores: model.pieces.iter().map(|p| p.score).collect(),
+                pieces,
+                reserved,
+                users,
+                unk_id,
+            },
             normalizer: Normalizer::new(spec, trainer.treat_whitespace_as_suffix)?,
-            unk_id,
             byte_ids,
             bos_id: None,
             eos_id: None,
@@ -208,41 +160,32 @@ impl SentencePiece {
         };
         // As SentencePieceProcessor::bos_id(): the named piece, if it is a control piece.
         let control = |sp: &Self, piece: &[u8]| {
-            let id = sp.piece_to_id(piece);
-            (sp.types[id as usize] == PieceType::Control).then_some(id)
+            let id = sp.vocab.piece_to_id(piece);
+            (sp.vocab.types[id as usize] == PieceType::Control).then_some(id)
         };
         sp.bos_id = control(&sp, &trainer.bos_piece);
         sp.eos_id = control(&sp, &trainer.eos_piece);
         sp.pad_id = control(&sp, &trainer.pad_piece);
         if !is_bpe {
-            sp.kind = Kind::Unigram(unigram::Scores::new(&sp));
+            sp.kind = Kind::Unigram(unigram::Scores::new(&sp.vocab));
         }
         Ok(sp)
     }
 
-    /// Reserved pieces first, then normal ones, else the unknown id.
-    fn piece_to_id(&self, piece: &[u8]) -> u32 {
-        self.reserved
-            .get(piece)
-            .or_else(|| self.pieces.get(piece))
-            .copied()
-            .unwrap_or(self.unk_id)
-    }
-
     /// Token ids of `text`, without BOS/EOS: Python `sp.encode(text)`.
     pub fn encode(&self, text: &str) -> Vec<u32> {
-        let normalized = self.normalizer.normalize(text, &self.users);
+        let normalized = self.normalizer.normalize(text, &self.vocab.users);
         if normalized.is_empty() {
             return Vec::new();
         }
         let spans = match &self.kind {
-            Kind::Bpe => bpe::encode(self, &normalized),
-            Kind::Unigram(scores) => unigram::encode(self, scores, &normalized),
+            Kind::Bpe => bpe::encode(&self.vocab, &normalized),
+            Kind::Unigram(scores) => unigram::encode(&self.vocab, scores, &normalized),
         };
         let mut ids = Vec::with_capacity(spans.len());
         let mut prev_unk = false;
         for span in spans {
-            let is_unk = self.types[span.id as usize] == PieceType::Unknown;
+            let is_unk = self.vocab.types[span.id as usize] == PieceType::Unknown;
             match (&self.byte_ids, is_unk) {
                 (Some(byte_ids), true) => ids.extend(
                     normalized[span.start..span.end]
@@ -260,7 +203,7 @@ impl SentencePiece {
 
     /// Number of pieces (the vocabulary size).
     pub fn vocab_size(&self) -> usize {
-        self.types.len()
+        self.vocab.types.len()
     }
 
     /// Id of the trainer's BOS piece, None if the model has none (Python: -1).
@@ -280,7 +223,7 @@ impl SentencePiece {
 
     /// Id of the unknown piece (every valid model has one).
     pub fn unk_id(&self) -> u32 {
-        self.unk_id
+        self.vocab.unk_id
     }
 }
 

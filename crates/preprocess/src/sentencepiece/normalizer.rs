@@ -5,8 +5,9 @@
 //! untouched; a charsmap rule (e.g. `nmt_nfkc`) may map them to spaces first.
 
 use super::charsmap::CharsMap;
+use super::error::SpmError;
 use super::proto::NormalizerSpec;
-use super::{SpmError, UserSymbols};
+use super::vocab::UserSymbols;
 
 /// U+2581 LOWER ONE EIGHTH BLOCK, SentencePiece's visible space.
 pub(crate) const SPACE: &[u8] = "\u{2581}".as_bytes();

@@ -8,7 +8,7 @@
 //! sub-message merges into the earlier one, and unknown enum values leave the
 //! field at its default (C++ protobuf files them as unknown fields).
 
-use super::SpmError;
+use super::error::SpmError;
 
 /// `ModelProto.SentencePiece.Type`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -8,7 +8,8 @@
 //! stored as f32, while the unknown-character candidate is summed in f32.
 
 use super::normalizer::one_char_len;
-use super::{PieceType, SentencePiece, Span};
+use super::proto::PieceType;
+use super::vocab::{Span, Vocab};
 
 /// `kUnkPenalty`: an unknown character scores this much below the worst piece.
 const UNK_PENALTY: f32 = 10.0;
@@ -29,7 +30,7 @@ pub(crate) struct Scores {
 }
 
 impl Scores {
-    pub(crate) fn new(m: &SentencePiece) -> Self {
+    pub(crate) fn new(m: &Vocab) -> Self {
         // Same seeds as the reference (FLT_MAX / FLT_MIN, the latter being the
         // smallest *positive* float), over NORMAL pieces only.
         let (mut min, mut max) = (f32::MAX, f32::MIN_POSITIVE);
@@ -48,7 +49,7 @@ impl Scores {
     }
 }
 
-pub(crate) fn encode(m: &SentencePiece, s: &Scores, text: &[u8]) -> Vec<Span> {
+pub(crate) fn encode(m: &Vocab, s: &Scores, text: &[u8]) -> Vec<Span> {
     let size = text.len();
     let unk_score = s.min - UNK_PENALTY;
     let mut best = vec![
