@@ -240,6 +240,13 @@ def main(argv=None):
     ap.add_argument("--arch", default="{}", help="JSON deep-merged over the preset architecture")
     ap.add_argument("--dtype", choices=["f32", "bf16"], default="f32", help="stored weight dtype")
     ap.add_argument("--strip-model-prefix", action="store_true", help="openpi naming (no leading 'model.')")
+    ap.add_argument(
+        "--tied-embedding",
+        action="store_true",
+        help="tie lm_head to embed_tokens (as PaliGemma, lerobot <= 0.4.4 and openpi's conversions have "
+        "them) and save with lerobot's own PI05Policy.save_pretrained (safetensors.torch.save_model keeps "
+        "one name of the shared tensor); config.json is lerobot's, plus \"architecture\"",
+    )
     ap.add_argument("--cameras", type=int, default=1)
     ap.add_argument("--masked-slots", default="", help="comma list of camera slots that are masked off")
     ap.add_argument("--tokens", type=int, default=12, help="token slots = tokenizer_max_length")
@@ -284,7 +291,36 @@ def main(argv=None):
     n_params = sum(p.numel() for p in model.parameters())
     print(f"[{time.time() - t0:6.1f}s] randomized {n_params:,} params: {stats}", flush=True)
 
-    # --- save checkpoint (lerobot naming; same dedup of shared tensors as safetensors.save_model)
+    if args.tied_embedding:
+        assert args.dtype == "f32" and not args.strip_model_prefix, "--tied-embedding saves f32, lerobot naming"
+        save_tied_with_lerobot(policy, ckpt, arch)
+    else:
+        save_like_lerobot(policy, config, arch, ckpt, args)
+    print(f"[{time.time() - t0:6.1f}s] wrote {ckpt}", flush=True)
+    _after_save(args, arch, config, policy, model, masked, out, ckpt, t0, n_params, low_mem, argv)
+
+
+def save_tied_with_lerobot(policy, ckpt: Path, arch: dict) -> None:
+    """The producer's own save path on a tied embedding: PI05Policy.save_pretrained."""
+    pg = policy.model.paligemma_with_expert.paligemma
+    pg.lm_head.weight = pg.model.language_model.embed_tokens.weight
+    policy.save_pretrained(ckpt)
+    cfg_path = ckpt / "config.json"
+    cfg_json = json.loads(cfg_path.read_text())
+    cfg_json["architecture"] = arch
+    cfg_path.write_text(json.dumps(cfg_json, indent=4))
+    from safetensors import safe_open
+
+    with safe_open(str(ckpt / "model.safetensors"), framework="pt") as f:
+        names = set(f.keys())
+    embed = "model.paligemma_with_expert.paligemma.model.language_model.embed_tokens.weight"
+    lm_head = "model.paligemma_with_expert.paligemma.lm_head.weight"
+    print(f"save_pretrained kept lm_head: {lm_head in names}, embed_tokens: {embed in names}", flush=True)
+    assert lm_head in names and embed not in names, "expected save_model to keep only lm_head"
+
+
+def save_like_lerobot(policy, config, arch: dict, ckpt: Path, args) -> None:
+    # lerobot naming; same dedup of shared tensors as safetensors.save_model
     cfg_json = config_to_json(config, arch)
     with open(ckpt / "config.json", "w") as f:
         json.dump(cfg_json, f, indent=4)
@@ -300,8 +336,10 @@ def main(argv=None):
         ckpt / "model.safetensors", named, torch.bfloat16 if args.dtype == "bf16" else torch.float32
     )
     del sd, named
-    print(f"[{time.time() - t0:6.1f}s] wrote {ckpt / 'model.safetensors'} (dropped shared: {sorted(drop)})", flush=True)
+    print(f"dropped shared: {sorted(drop)}", flush=True)
 
+
+def _after_save(args, arch, config, policy, model, masked, out, ckpt, t0, n_params, low_mem, argv):
     # --- inputs & reference run
     vocab = arch["vlm"]["vocab_size"]
     images, img_masks, tokens, token_mask, noise = make_inputs(
@@ -387,6 +425,7 @@ def main(argv=None):
         "weights_dtype": args.dtype,
         "reference_compute_dtype": "float32",
         "strip_model_prefix": args.strip_model_prefix,
+        "tied_embedding_saved_by_lerobot": args.tied_embedding,
         "architecture": arch,
         "n_params": n_params,
         "cameras": args.cameras,

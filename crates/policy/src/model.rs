@@ -98,9 +98,20 @@ impl Pi05 {
             paligemma.pp("multi_modal_projector").pp("linear"),
         )?;
         let lm = paligemma.pp("language_model");
-        let embeddings = lm
-            .pp("embed_tokens")
-            .get((cfg.vocab_size, vlm.width), "weight")?;
+        // PaliGemma ties its token embedding to lm_head, and `safetensors.torch.save_model`
+        // keeps one name of a shared tensor: lerobot/pi05_base, lerobot <= 0.4.4 fine-tunes and
+        // openpi's conversions hold it only as `…paligemma.lm_head.weight`. lerobot's loader
+        // then copies lm_head into embed_tokens (`_fix_pytorch_state_dict_keys`); a file with
+        // both keeps its embed_tokens (it is read after lm_head), and so do we.
+        let lm_head = vb.pp("paligemma_with_expert").pp("paligemma").pp("lm_head");
+        let embedding_vb = if !lm.pp("embed_tokens").contains_tensor("weight")
+            && lm_head.contains_tensor("weight")
+        {
+            lm_head
+        } else {
+            lm.pp("embed_tokens")
+        };
+        let embeddings = embedding_vb.get((cfg.vocab_size, vlm.width), "weight")?;
         let embed_tokens = Embedding::new(embeddings, vlm.width);
         let language_model = Decoder::load(vlm, None, lm)?;
         let mut expert_decoder = Decoder::load(expert, Some(expert.width), expert_vb)?;

@@ -64,3 +64,11 @@ fn tiny_bf16_three_cameras_one_masked_padded_prompt_matches_reference() {
 fn openpi_names_without_model_prefix_match_reference() {
     check_fixture("tiny_f32_noprefix");
 }
+
+/// Written by lerobot's own `PI05Policy.save_pretrained` with the PaliGemma embedding tied to
+/// `lm_head`, as lerobot/pi05_base, lerobot ≤ 0.4.4 fine-tunes and openpi's conversions hold
+/// it: `safetensors.torch.save_model` keeps only `…paligemma.lm_head.weight`.
+#[test]
+fn tied_embedding_saved_as_lm_head_only_matches_reference() {
+    check_fixture("tiny_f32_tied_lm_head");
+}
