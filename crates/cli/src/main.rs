@@ -41,6 +41,11 @@ fn main() -> ExitCode {
     // Warnings of the libraries (the server's dropped connections, refused frames) to stderr;
     // RUST_LOG overrides the level.
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    // A mistyped kernel cap must not silently run the fastest kernels instead.
+    if let Err(reason) = vla_backbone::cpu_cap() {
+        eprintln!("error: {reason}");
+        return ExitCode::FAILURE;
+    }
     vla_policy::retain_freed_buffers();
     let result = match cli.command {
         Command::Infer(args) => infer::run(args),

@@ -46,7 +46,7 @@ pub fn gelu_tanh(x: &[f32], up: Option<&[f32]>) -> Vec<f32> {
 /// Writes every element of `out` (as long as x and up).
 fn apply(x: &[f32], up: Option<&[f32]>, out: &mut [MaybeUninit<f32>]) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
+    if crate::cpu::avx512() {
         // SAFETY: the CPU has AVX-512F; the kernel reads x/up and writes out within their
         // (equal) lengths.
         unsafe { avx512::apply(x, up, out.as_mut_ptr().cast(), out.len()) };
@@ -70,7 +70,7 @@ pub fn softmax_rows_scaled(values: &mut [f32], cols: usize, scale: f32) {
         .for_each(|rows| {
             for row in rows.chunks_exact_mut(cols) {
                 #[cfg(target_arch = "x86_64")]
-                if std::arch::is_x86_feature_detected!("avx512f") {
+                if crate::cpu::avx512() {
                     // SAFETY: the CPU has AVX-512F; the kernel stays within `row`.
                     unsafe { avx512::softmax_scaled(row, scale) };
                     continue;

@@ -16,11 +16,10 @@
 //! * C tiles are y itself (row stride n): each K-chunk loads, accumulates and stores them.
 //!
 //! Register use: C in tmm0–3 (two activation tiles × two weight tiles), A in tmm4–5, B in
-//! tmm6–7. Linux hands AMX state to a process only on request ([`available`] asks once).
+//! tmm6–7. Linux hands AMX state to a process only on request (`crate::cpu::amx` asks once).
 
 use std::arch::asm;
 use std::arch::x86_64::*;
-use std::sync::OnceLock;
 
 use half::bf16;
 use rayon::prelude::*;
@@ -35,46 +34,6 @@ const TILE_K: usize = 32;
 /// KC (128 KiB) stays in L2 while the activation tiles pass it; the README's speed notes say
 /// how the smaller choices compared (`cargo bench -p vla-benches --bench matmul`).
 const KC: usize = 2048;
-
-/// Whether this CPU and kernel let the process use AMX bf16 tiles. Asks Linux for the tile
-/// state the first time; `VLA_NO_AMX` in the environment turns AMX off (for comparisons).
-pub fn available() -> bool {
-    static AVAILABLE: OnceLock<bool> = OnceLock::new();
-    *AVAILABLE.get_or_init(|| {
-        std::env::var_os("VLA_NO_AMX").is_none()
-            && std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512bw")
-            && cpu_has_amx_bf16()
-            && request_tile_state()
-    })
-}
-
-fn cpu_has_amx_bf16() -> bool {
-    // CPUID leaf 7, sub-leaf 0: EDX bit 22 is AMX-BF16, bit 24 AMX-TILE.
-    #[allow(unused_unsafe)]
-    let (max_leaf, leaf7) = unsafe { (__cpuid(0).eax, __cpuid_count(7, 0)) };
-    max_leaf >= 7 && leaf7.edx & (1 << 22) != 0 && leaf7.edx & (1 << 24) != 0
-}
-
-#[cfg(target_os = "linux")]
-fn request_tile_state() -> bool {
-    const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
-    const XFEATURE_XTILEDATA: libc::c_long = 18;
-    // SAFETY: arch_prctl with these arguments only changes which register state the kernel
-    // saves for this process; it reads and writes no memory of ours.
-    unsafe {
-        libc::syscall(
-            libc::SYS_arch_prctl,
-            ARCH_REQ_XCOMP_PERM,
-            XFEATURE_XTILEDATA,
-        ) == 0
-    }
-}
-
-#[cfg(not(target_os = "linux"))]
-fn request_tile_state() -> bool {
-    false
-}
 
 /// The 64-byte operand of `ldtilecfg` (palette 1).
 #[repr(C, align(64))]
@@ -116,7 +75,7 @@ impl TileConfig {
 }
 
 /// `y (m × n) = bf16(x) (m × k) · wᵀ`, w (n × k) bf16 row-major, for columns `0..n/16·16`;
-/// the caller computes any remaining columns. Callers check [`available`] first.
+/// the caller computes any remaining columns. Callers check `crate::cpu::amx` first.
 /// `prepacked`, when given, holds `w` already in B-tile order (built once with
 /// [`PackedWeights::new`]), which spares the per-call repacking. Every row of those columns
 /// is written before anything of y is read, so y may start uninitialised.
@@ -132,7 +91,10 @@ pub unsafe fn matmul_bf16(
     n: usize,
     k: usize,
 ) {
-    assert!(available(), "AMX bf16 is not available on this machine");
+    assert!(
+        crate::cpu::amx(),
+        "AMX bf16 is not available on this machine"
+    );
     if let Some(packed) = prepacked {
         assert_eq!(
             (packed.n, packed.k),
@@ -187,9 +149,12 @@ const PANEL_STEP: usize = 2 * TILE * TILE;
 
 impl PackedWeights {
     /// Repacks the first `n / 16 · 16` rows of `w` (the ones the tiles compute). Callers
-    /// check [`available`] first.
+    /// check `crate::cpu::amx` first.
     pub fn new(w: &[bf16], n: usize, k: usize) -> Self {
-        assert!(available(), "AMX bf16 is not available on this machine");
+        assert!(
+            crate::cpu::amx(),
+            "AMX bf16 is not available on this machine"
+        );
         assert_eq!(w.len(), n * k, "weights are not n × k");
         let covered = n / TILE * TILE;
         let steps = k.div_ceil(TILE_K);

@@ -20,7 +20,7 @@ pub fn to_bf16(x: &[f32]) -> Vec<bf16> {
 pub fn round_into_bf16(src: &[f32], dst: &mut [bf16]) {
     assert_eq!(src.len(), dst.len(), "bf16 rounding of unequal lengths");
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
+    if crate::cpu::avx512() {
         // SAFETY: the CPU has AVX-512F; the kernel stays within the equal lengths.
         unsafe { avx512::round_into_bf16(src, dst) };
         return;

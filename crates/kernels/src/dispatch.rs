@@ -1,15 +1,25 @@
-//! Which kernel a call runs on this CPU, detected at run time.
+//! Which kernel a call runs on this CPU, detected at run time and capped by `VLA_CPU`.
 //!
 //! * f32 weights: AVX-512F dot-product tiles for few rows; otherwise a portable scalar kernel
 //!   that computes the same sums;
 //! * bf16 weights: AMX tiles (`tdpbf16ps`) from [`AMX_MIN_ROWS`] rows on where the CPU and OS
-//!   lend them, else AVX-512F + AVX512-BF16 (`vdpbf16ps`), else the scalar kernel.
+//!   lend them, else AVX512-BF16 `vdpbf16ps` dot products, else AVX-512F tiles that widen the
+//!   bf16 values to f32 in registers (f32's arithmetic, half its memory traffic), else the
+//!   scalar kernel.
+//!
+//! `VLA_CPU` caps the choice below what the CPU offers (see [`crate::cpu`]), so every path can
+//! be run and tested on one machine.
 
-/// Which kernel a matmul call runs on this CPU.
+use crate::cpu::{amx, avx512, avx512_bf16};
+
+/// Which kernel a matmul call runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Backend {
     /// AMX tiles (`tdpbf16ps`), bf16 only.
     Amx,
+    /// AVX512-BF16 `vdpbf16ps` dot products, bf16 only.
+    Avx512Bf16,
+    /// AVX-512F f32 FMAs; bf16 values are widened to f32 in registers.
     Avx512,
     Scalar,
 }
@@ -21,17 +31,16 @@ pub const AMX_MIN_ROWS: usize = 16;
 impl Backend {
     /// The f32 kernel: AVX-512F when the CPU has it.
     pub fn detect_f32() -> Self {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            return Backend::Avx512;
+        if avx512() {
+            Backend::Avx512
+        } else {
+            Backend::Scalar
         }
-        Backend::Scalar
     }
 
-    /// The bf16 kernel: AMX tiles when the CPU and OS allow them, else AVX-512F +
-    /// AVX512-BF16 (`vdpbf16ps`) when the CPU has both.
+    /// The bf16 kernel: AMX tiles when the CPU and OS allow them, else the vector kernel.
     pub fn detect_bf16() -> Self {
-        if amx_available() {
+        if amx() {
             return Backend::Amx;
         }
         Self::detect_bf16_vector()
@@ -39,14 +48,11 @@ impl Backend {
 
     /// The bf16 vector kernel, leaving AMX aside: for calls with too few rows for tiles.
     pub fn detect_bf16_vector() -> Self {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512bw")
-            && std::arch::is_x86_feature_detected!("avx512bf16")
-        {
-            return Backend::Avx512;
+        if avx512_bf16() {
+            Backend::Avx512Bf16
+        } else {
+            Self::detect_f32()
         }
-        Backend::Scalar
     }
 
     /// The bf16 kernel for a call of `m` rows: AMX from [`AMX_MIN_ROWS`] rows on where the CPU
@@ -57,6 +63,33 @@ impl Backend {
             backend => backend,
         }
     }
+
+    /// This kernel if the machine can run it (and `VLA_CPU` allows it), else the next one
+    /// down that computes the same sums: a caller's explicit choice never meets an
+    /// instruction the CPU lacks.
+    pub fn usable(self) -> Self {
+        match self {
+            Backend::Amx if !amx() => Self::detect_bf16_vector(),
+            Backend::Avx512Bf16 if !avx512_bf16() => Self::detect_f32(),
+            Backend::Avx512 if !avx512() => Backend::Scalar,
+            backend => backend,
+        }
+    }
+
+    /// The kernels this machine can run for bf16 weights, slowest first (for tests and benches).
+    pub fn available_bf16() -> Vec<Self> {
+        let mut all = vec![Backend::Scalar];
+        if avx512() {
+            all.push(Backend::Avx512);
+        }
+        if avx512_bf16() {
+            all.push(Backend::Avx512Bf16);
+        }
+        if amx() {
+            all.push(Backend::Amx);
+        }
+        all
+    }
 }
 
 /// Threads the kernels (and candle's own GEMM) split work over: rayon's global pool.
@@ -66,24 +99,17 @@ pub fn threads() -> usize {
 
 /// The kernel the linear layers run for f32 or bf16 weights on this CPU, for reports.
 pub fn kernel_name(bf16_weights: bool) -> &'static str {
-    match (
-        bf16_weights,
-        bf16_weights
-            .then(Backend::detect_bf16)
-            .unwrap_or_else(Backend::detect_f32),
-    ) {
+    let backend = if bf16_weights {
+        Backend::detect_bf16()
+    } else {
+        Backend::detect_f32()
+    };
+    match (bf16_weights, backend) {
         (_, Backend::Amx) => "amx-bf16-tdpbf16ps",
+        (_, Backend::Avx512Bf16) => "avx512bf16-vdpbf16ps",
         (false, Backend::Avx512) => "avx512f-fma",
+        (true, Backend::Avx512) => "avx512f-fma-bf16-widened",
         (false, Backend::Scalar) => "scalar-f32",
-        (true, Backend::Avx512) => "avx512bf16-vdpbf16ps",
         (true, Backend::Scalar) => "scalar-bf16",
     }
-}
-
-/// Whether this CPU and OS lend AMX bf16 tiles to the process (`VLA_NO_AMX` turns them off).
-pub(crate) fn amx_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    return crate::amx::available();
-    #[cfg(not(target_arch = "x86_64"))]
-    return false;
 }

@@ -2,7 +2,7 @@
 //!
 //! * [`matmul`] — `y = x·wᵀ (+ b)` with `w` in the checkpoint's (out × in) layout: dot-product
 //!   tiles for few rows, the `gemm` crate's packed kernels for many, AMX tiles for bf16;
-//! * [`dispatch`] — which of them this CPU runs;
+//! * [`dispatch`] — which of them this CPU runs ([`cpu`]: what it offers, capped by `VLA_CPU`);
 //! * [`bf16`] — rounding activations to bf16 as torch does;
 //! * [`activation`] — GELU (tanh form) and the scaled row softmax;
 //! * [`attention`] — attention over several key/value blocks, computed in place;
@@ -16,6 +16,7 @@ pub mod activation;
 mod amx;
 pub mod attention;
 pub mod bf16;
+pub mod cpu;
 pub mod dispatch;
 pub mod matmul;
 pub mod memory;

@@ -193,6 +193,62 @@ unsafe fn tile_bf16<const R: usize, const C: usize>(
     store_tile::<R, C>(&acc, y, ldy, add);
 }
 
+/// One R × C tile of bf16 dot products over the full K on plain AVX-512F: both operands'
+/// bf16 values widened to f32 in registers (a bf16 is the upper half of an f32), f32 FMAs.
+/// For CPUs without AVX512-BF16: f32's arithmetic, half its memory traffic.
+#[inline]
+#[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl")]
+unsafe fn tile_bf16_widened<const R: usize, const C: usize>(
+    x: *const u16,
+    w: *const u16,
+    y: *mut f32,
+    k: usize,
+    ld: usize,
+    ldy: usize,
+    add: bool,
+) {
+    #[inline(always)]
+    unsafe fn widen(half: __m256i) -> __m512 {
+        _mm512_castsi512_ps(_mm512_slli_epi32::<16>(_mm512_cvtepu16_epi32(half)))
+    }
+    let mut acc = [[_mm512_setzero_ps(); NR]; MR];
+    let full = k / 16 * 16;
+    let mut p = 0;
+    while p < full {
+        let mut wv = [_mm512_setzero_ps(); NR];
+        for c in 0..C {
+            wv[c] = widen(_mm256_loadu_si256(w.add(c * ld + p) as *const __m256i));
+        }
+        for r in 0..R {
+            let xv = widen(_mm256_loadu_si256(x.add(r * ld + p) as *const __m256i));
+            for c in 0..C {
+                acc[r][c] = _mm512_fmadd_ps(xv, wv[c], acc[r][c]);
+            }
+        }
+        p += 16;
+    }
+    if p < k {
+        let mask: __mmask16 = (1u32 << (k - p)) as u16 - 1;
+        let mut wv = [_mm512_setzero_ps(); NR];
+        for c in 0..C {
+            wv[c] = widen(_mm256_maskz_loadu_epi16(
+                mask,
+                w.add(c * ld + p) as *const i16,
+            ));
+        }
+        for r in 0..R {
+            let xv = widen(_mm256_maskz_loadu_epi16(
+                mask,
+                x.add(r * ld + p) as *const i16,
+            ));
+            for c in 0..C {
+                acc[r][c] = _mm512_fmadd_ps(xv, wv[c], acc[r][c]);
+            }
+        }
+    }
+    store_tile::<R, C>(&acc, y, ldy, add);
+}
+
 /// The blocking both element types share: output columns n0..n1 (weight rows) of every
 /// activation row, K cut into slices of `kc` so that an activation tile stays in L1 while
 /// the block's weight rows (in L2) pass it; the first slice stores its sums, the others
@@ -241,7 +297,7 @@ pub unsafe fn block_f32(
     for_each_tile!(tile_f32, x, w, y, m, n, k, n0, n1, KC_BYTES / 4);
 }
 
-/// The same for bf16 weights (activations already rounded to bf16).
+/// The same for bf16 weights with AVX512-BF16 (activations already rounded to bf16).
 #[allow(clippy::too_many_arguments)]
 pub unsafe fn block_bf16(
     x: &[bf16],
@@ -255,4 +311,20 @@ pub unsafe fn block_bf16(
 ) {
     let (x, w) = (x.as_ptr() as *const u16, w.as_ptr() as *const u16);
     for_each_tile!(tile_bf16, x, w, y, m, n, k, n0, n1, KC_BYTES / 2);
+}
+
+/// The same for bf16 weights on plain AVX-512F (activations already rounded to bf16).
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn block_bf16_widened(
+    x: &[bf16],
+    w: &[bf16],
+    y: *mut f32,
+    m: usize,
+    n: usize,
+    k: usize,
+    n0: usize,
+    n1: usize,
+) {
+    let (x, w) = (x.as_ptr() as *const u16, w.as_ptr() as *const u16);
+    for_each_tile!(tile_bf16_widened, x, w, y, m, n, k, n0, n1, KC_BYTES / 2);
 }

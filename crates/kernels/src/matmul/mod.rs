@@ -26,7 +26,8 @@
 use half::bf16;
 
 use crate::bf16::to_bf16;
-use crate::dispatch::{amx_available, Backend};
+use crate::cpu::amx as amx_available;
+use crate::dispatch::Backend;
 use crate::output::Output;
 use contract::{add_bias, check};
 use tiling::for_each_column_block;
@@ -82,6 +83,7 @@ pub fn f32_into(
     k: usize,
 ) {
     check(x.len(), w.len(), bias.map(<[f32]>::len), y.len, m, n, k);
+    let backend = backend.usable();
     if k == 0 {
         y.zero();
     } else {
@@ -154,11 +156,8 @@ pub fn bf16_into(
     k: usize,
 ) {
     check(x.len(), w.len(), bias.map(<[f32]>::len), y.len, m, n, k);
-    // Asked for tiles the machine does not lend: the vector kernel computes the same sums.
-    let backend = match backend {
-        Backend::Amx if !amx_available() => Backend::detect_bf16_vector(),
-        backend => backend,
-    };
+    // Asked for a kernel the machine does not have: the next one down computes the same sums.
+    let backend = backend.usable();
     if m == 0 || n == 0 || k == 0 {
         y.zero();
     } else {
@@ -177,7 +176,9 @@ pub fn bf16_into(
             unsafe {
                 match backend {
                     #[cfg(target_arch = "x86_64")]
-                    Backend::Avx512 => avx512::block_bf16(&xb, w, out, m, n, k, n0, n1),
+                    Backend::Avx512Bf16 => avx512::block_bf16(&xb, w, out, m, n, k, n0, n1),
+                    #[cfg(target_arch = "x86_64")]
+                    Backend::Avx512 => avx512::block_bf16_widened(&xb, w, out, m, n, k, n0, n1),
                     _ => scalar::block(&xb, w, out, m, n, k, n0, n1, |v: &bf16| v.to_f32()),
                 }
             }

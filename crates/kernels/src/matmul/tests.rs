@@ -96,11 +96,7 @@ fn bf16_kernels_match_the_triple_loop_on_rounded_inputs() {
         let xr: Vec<f64> = x.iter().map(|&v| bf16::from_f32(v).to_f64()).collect();
         let wr: Vec<f64> = w.iter().map(|v| v.to_f64()).collect();
         let want = reference(&xr, &wr, None, m, n, k);
-        for backend in [
-            Backend::Scalar,
-            Backend::detect_bf16_vector(),
-            Backend::detect_bf16(),
-        ] {
+        for backend in Backend::available_bf16() {
             let mut y = vec![f32::NAN; m * n];
             matmul_bf16_with(backend, &x, &w, None, &mut y, m, n, k);
             let err = max_err(&y, &want, k);
@@ -200,11 +196,7 @@ fn an_empty_k_gives_the_bias() {
     let mut y = vec![f32::NAN; m * n];
     matmul_f32_packed(&[], &[], Some(&bias), &mut y, m, n, 0);
     runs.push(("f32 packed", y));
-    for backend in [
-        Backend::Scalar,
-        Backend::detect_bf16_vector(),
-        Backend::detect_bf16(),
-    ] {
+    for backend in Backend::available_bf16() {
         let mut y = vec![f32::NAN; m * n];
         matmul_bf16_with(backend, &[], &w, Some(&bias), &mut y, m, n, 0);
         runs.push(("bf16", y));

@@ -1,0 +1,149 @@
+//! Every kernel path this machine has, chosen with `VLA_CPU`, computes the model: the f32
+//! parity path stays within the parity tolerance of lerobot's actions on each, the bf16 path
+//! within the measured bf16 bound of f32, and `vla bench` names the kernel it ran.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use common::json_actions;
+
+const LEVELS: [&str; 4] = ["scalar", "avx512", "avx512bf16", "amx"];
+/// The parity tests' tolerance on actions.
+const PARITY: f32 = 1e-4;
+/// As in bf16_drift.rs: room for another summation order, not for a broken kernel.
+const BF16_BOUND: f32 = 0.1;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn vla(args: &[&str], level: &str) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_vla"))
+        .args(args)
+        .env("VLA_CPU", level)
+        .env_remove("VLA_NO_AMX")
+        .output()
+        .expect("run vla")
+}
+
+fn json(args: &[&str], level: &str) -> serde_json::Value {
+    let out = vla(args, level);
+    assert!(
+        out.status.success(),
+        "VLA_CPU={level} vla {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
+}
+
+fn reference_actions(fixture: &Path) -> Vec<f32> {
+    let bytes = std::fs::read(fixture.join("reference.safetensors")).unwrap();
+    let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let t = file.tensor("actions").unwrap();
+    t.data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn every_kernel_level_computes_the_reference() {
+    let fixture = repo().join("tests/fixtures/tiny_bf16_3cam");
+    let model = fixture.join("checkpoint");
+    let inputs = fixture.join("reference.safetensors");
+    let want = reference_actions(&fixture);
+    for level in LEVELS {
+        let run = |precision: &str| -> Vec<f32> {
+            let args = [
+                "infer",
+                "--model",
+                model.to_str().unwrap(),
+                "--inputs",
+                inputs.to_str().unwrap(),
+                "--precision",
+                precision,
+                "--json",
+            ];
+            json_actions(&json(&args, level))
+                .into_iter()
+                .flatten()
+                .map(|v| v as f32)
+                .collect()
+        };
+        let (f32_actions, bf16_actions) = (run("f32"), run("bf16"));
+        let parity = max_diff(&f32_actions, &want);
+        let drift = max_diff(&bf16_actions, &f32_actions);
+        eprintln!("VLA_CPU={level}: f32 vs lerobot {parity:.2e}, bf16 vs f32 {drift:.2e}");
+        assert!(
+            parity <= PARITY,
+            "VLA_CPU={level}: f32 actions differ from lerobot's by {parity}"
+        );
+        assert!(
+            drift.is_finite() && drift <= BF16_BOUND,
+            "VLA_CPU={level}: bf16 drifts {drift}"
+        );
+        assert!(
+            drift > 0.0,
+            "VLA_CPU={level}: bf16 identical to f32, bf16 path not taken?"
+        );
+    }
+}
+
+#[test]
+fn bench_names_the_capped_kernel() {
+    let fixture = repo().join("tests/fixtures/tiny_f32_1cam");
+    let (model, inputs) = (
+        fixture.join("checkpoint"),
+        fixture.join("reference.safetensors"),
+    );
+    let kernel = |level: &str, precision: &str| -> String {
+        let args = [
+            "bench",
+            "--model",
+            model.to_str().unwrap(),
+            "--inputs",
+            inputs.to_str().unwrap(),
+            "--runs",
+            "1",
+            "--warmup",
+            "0",
+            "--precision",
+            precision,
+            "--json",
+        ];
+        json(&args, level)["kernel"].as_str().unwrap().to_string()
+    };
+    assert_eq!(kernel("scalar", "f32"), "scalar-f32");
+    assert_eq!(kernel("scalar", "bf16"), "scalar-bf16");
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let has = |flag: &str| cpuinfo.split_whitespace().any(|f| f == flag);
+    if has("avx512f") && has("avx512bw") && has("avx512vl") {
+        assert_eq!(kernel("avx512", "f32"), "avx512f-fma");
+        assert_eq!(kernel("avx512", "bf16"), "avx512f-fma-bf16-widened");
+        if has("avx512_bf16") {
+            assert_eq!(kernel("avx512bf16", "bf16"), "avx512bf16-vdpbf16ps");
+        }
+    }
+}
+
+#[test]
+fn a_mistyped_cap_is_a_one_line_error() {
+    let out = vla(&["horizon", "--attention", "nothing.npy"], "avx-512");
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("VLA_CPU=avx-512") && stderr.contains("scalar, avx512, avx512bf16, amx"),
+        "{stderr}"
+    );
+}

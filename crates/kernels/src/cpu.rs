@@ -1,0 +1,139 @@
+//! What this CPU offers the kernels, detected once, capped by `VLA_CPU`.
+//!
+//! `VLA_CPU=scalar|avx512|avx512bf16|amx` caps the kernels below what the CPU offers, so every
+//! path can be run and tested on one machine (`VLA_NO_AMX=1` caps at `avx512bf16`). The
+//! matmul dispatch and the element-wise kernels (GELU, softmax, bf16 rounding) all ask here.
+
+use std::sync::OnceLock;
+
+/// The instruction-set levels `VLA_CPU` names, lowest first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum CpuLevel {
+    Scalar,
+    Avx512,
+    Avx512Bf16,
+    Amx,
+}
+
+impl CpuLevel {
+    pub const NAMES: &'static str = "scalar, avx512, avx512bf16, amx";
+
+    pub fn parse(name: &str) -> Option<Self> {
+        Some(match name.trim().to_ascii_lowercase().as_str() {
+            "scalar" => Self::Scalar,
+            "avx512" => Self::Avx512,
+            "avx512bf16" => Self::Avx512Bf16,
+            "amx" => Self::Amx,
+            _ => return None,
+        })
+    }
+}
+
+/// The cap `VLA_CPU` sets (`Err` with the bad value if it names no level); no cap when unset.
+pub fn cpu_cap() -> Result<CpuLevel, String> {
+    static CAP: OnceLock<Result<CpuLevel, String>> = OnceLock::new();
+    CAP.get_or_init(|| {
+        let no_amx = std::env::var_os("VLA_NO_AMX").is_some();
+        let level = match std::env::var("VLA_CPU") {
+            Err(std::env::VarError::NotPresent) => CpuLevel::Amx,
+            Ok(name) => CpuLevel::parse(&name).ok_or_else(|| {
+                format!(
+                    "VLA_CPU={name} names no kernel level (expected one of {})",
+                    CpuLevel::NAMES
+                )
+            })?,
+            Err(std::env::VarError::NotUnicode(name)) => {
+                return Err(format!("VLA_CPU={name:?} is not text"));
+            }
+        };
+        Ok(if no_amx {
+            level.min(CpuLevel::Avx512Bf16)
+        } else {
+            level
+        })
+    })
+    .clone()
+}
+
+/// Whether kernels up to `level` may run: an unreadable `VLA_CPU` caps nothing (the `vla`
+/// binary refuses it at start-up).
+fn allowed(level: CpuLevel) -> bool {
+    cpu_cap().unwrap_or(CpuLevel::Amx) >= level
+}
+
+/// AVX-512F (with BW and VL, which the bf16 widening and rounding use) on this CPU, allowed.
+pub(crate) fn avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if allowed(CpuLevel::Avx512)
+        && std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bw")
+        && std::arch::is_x86_feature_detected!("avx512vl")
+    {
+        return true;
+    }
+    false
+}
+
+pub(crate) fn avx512_bf16() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if allowed(CpuLevel::Avx512Bf16)
+        && avx512()
+        && std::arch::is_x86_feature_detected!("avx512bf16")
+    {
+        return true;
+    }
+    false
+}
+
+/// AMX bf16 tiles, lent to this process by the OS, allowed by the cap.
+pub(crate) fn amx() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return allowed(CpuLevel::Amx) && amx_tiles::available();
+    #[cfg(not(target_arch = "x86_64"))]
+    return false;
+}
+
+#[cfg(target_arch = "x86_64")]
+mod amx_tiles {
+    use std::arch::x86_64::{__cpuid, __cpuid_count};
+    use std::sync::OnceLock;
+
+    /// Whether this CPU and kernel let the process use AMX bf16 tiles. Asks Linux for the tile
+    /// state the first time.
+    pub(super) fn available() -> bool {
+        static AVAILABLE: OnceLock<bool> = OnceLock::new();
+        *AVAILABLE.get_or_init(|| {
+            std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512bw")
+                && cpu_has_amx_bf16()
+                && request_tile_state()
+        })
+    }
+
+    fn cpu_has_amx_bf16() -> bool {
+        // CPUID leaf 7, sub-leaf 0: EDX bit 22 is AMX-BF16, bit 24 AMX-TILE.
+        #[allow(unused_unsafe)]
+        let (max_leaf, leaf7) = unsafe { (__cpuid(0).eax, __cpuid_count(7, 0)) };
+        max_leaf >= 7 && leaf7.edx & (1 << 22) != 0 && leaf7.edx & (1 << 24) != 0
+    }
+
+    #[cfg(target_os = "linux")]
+    fn request_tile_state() -> bool {
+        const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
+        const XFEATURE_XTILEDATA: libc::c_long = 18;
+        // SAFETY: arch_prctl with these arguments only changes which register state the kernel
+        // saves for this process; it reads and writes no memory of ours.
+        unsafe {
+            libc::syscall(
+                libc::SYS_arch_prctl,
+                ARCH_REQ_XCOMP_PERM,
+                XFEATURE_XTILEDATA,
+            ) == 0
+        }
+    }
+
+    #[cfg(not(target_os = "linux"))]
+    fn request_tile_state() -> bool {
+        false
+    }
+}
