@@ -1,5 +1,5 @@
 //! The linear layers' GEMM at π0.5's shapes: our AVX-512 f32 kernel, the `gemm` crate's packed
-//! f32 kernel called directly, our AVX512-BF16 and AMX bf16 kernels (AMX also with the weights
+//! f32 kernel called directly, our bf16 kernels (AVX-512F widened, AVX512-BF16, AMX) (AMX also with the weights
 //! repacked once, as the action expert runs) and candle's matmul (the previous path), same
 //! inputs, one process.
 //!
@@ -79,11 +79,17 @@ fn main() {
             &s,
             &rate(&s),
         );
-        let vector = Backend::detect_bf16_vector();
-        let s = time_ms(1, n_runs, || {
-            matmul::matmul_bf16_with(vector, &x, &wb, None, &mut y, m, n, k)
-        });
-        report(&format!("{label} ours bf16 {vector:?}"), &s, &rate(&s));
+        // Every vector bf16 kernel this machine has (the widened AVX-512F one for CPUs
+        // without AVX512-BF16, vdpbf16ps where it exists), beside the f32 kernel above.
+        for vector in Backend::available_bf16()
+            .into_iter()
+            .filter(|b| matches!(b, Backend::Avx512 | Backend::Avx512Bf16))
+        {
+            let s = time_ms(1, n_runs, || {
+                matmul::matmul_bf16_with(vector, &x, &wb, None, &mut y, m, n, k)
+            });
+            report(&format!("{label} ours bf16 {vector:?}"), &s, &rate(&s));
+        }
         if Backend::detect_bf16() == Backend::Amx {
             let s = time_ms(1, n_runs, || {
                 matmul::matmul_bf16_with(Backend::Amx, &x, &wb, None, &mut y, m, n, k)
