@@ -7,9 +7,9 @@
 //!   "vision": {hidden_size, intermediate_size, num_hidden_layers, num_attention_heads,
 //!              patch_size, image_size}}`.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 
+use indexmap::IndexMap;
 use serde::Deserialize;
 use serde_json::Value;
 use vla_backbone::{GemmaConfig, SiglipConfig};
@@ -73,8 +73,9 @@ struct RawConfig {
     tokenizer_max_length: Option<usize>,
     min_period: Option<f64>,
     max_period: Option<f64>,
-    input_features: Option<BTreeMap<String, Feature>>,
-    output_features: Option<BTreeMap<String, Feature>>,
+    /// In file order: lerobot feeds the cameras to the model in this order.
+    input_features: Option<IndexMap<String, Feature>>,
+    output_features: Option<IndexMap<String, Feature>>,
     architecture: Option<Architecture>,
 }
 
@@ -212,7 +213,7 @@ impl ModelConfig {
                 shape: f.shape.clone(),
             })
             .collect();
-        let first_dim = |features: &Option<BTreeMap<String, Feature>>, name: &str| {
+        let first_dim = |features: &Option<IndexMap<String, Feature>>, name: &str| {
             features
                 .as_ref()
                 .and_then(|f| f.get(name))
