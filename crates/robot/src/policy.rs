@@ -20,6 +20,9 @@ use crate::chunk::{mean_of_samples, strategy_chunk};
 
 type Result<T> = std::result::Result<T, PolicyError>;
 
+/// Where a checkpoint directory may keep its tokenizer, in the order they are looked for.
+const TOKENIZER_FILES: [&str; 2] = ["tokenizer.json", "paligemma_tokenizer.model"];
+
 /// One observation as the robot sees it.
 #[derive(Debug, Clone, Default)]
 pub struct Observation {
@@ -60,28 +63,33 @@ pub struct RobotPolicy {
 }
 
 impl RobotPolicy {
-    /// Loads the model, the tokenizer (`tokenizer.json` in the checkpoint unless given) and
-    /// the normalisation stats saved next to the checkpoint.
+    /// Loads the tokenizer (`tokenizer.json`, else openpi's `paligemma_tokenizer.model`, in the
+    /// checkpoint unless given), the model and the normalisation stats saved next to it. The
+    /// tokenizer is read first, so a missing one is reported before gigabytes of weights load.
     pub fn load(
         dir: &Path,
         tokenizer: Option<&Path>,
         precision: Precision,
         device: &Device,
     ) -> Result<Self> {
+        let tokenizer_path: PathBuf = match tokenizer {
+            Some(path) => path.to_path_buf(),
+            None => TOKENIZER_FILES
+                .iter()
+                .map(|name| dir.join(name))
+                .find(|path| path.is_file())
+                .ok_or_else(|| {
+                    // Published π0.5 checkpoints do not ship PaliGemma's tokenizer; say where it is.
+                    PolicyError::Input(format!(
+                        "{} has no tokenizer.json: pass --tokenizer PATH (PaliGemma's tokenizer.json, from google/paligemma-3b-pt-224, or openpi's paligemma_tokenizer.model)",
+                        dir.display()
+                    ))
+                })?,
+        };
+        let config = vla_policy::ModelConfig::from_file(&dir.join("config.json"))?;
+        let tokenizer = PromptTokenizer::from_file(&tokenizer_path, config.tokenizer_max_length)
+            .map_err(preprocess_error)?;
         let model = Pi05::load(dir, precision, device)?;
-        let tokenizer_path: PathBuf = tokenizer
-            .map(Path::to_path_buf)
-            .unwrap_or_else(|| dir.join("tokenizer.json"));
-        if tokenizer.is_none() && !tokenizer_path.is_file() {
-            // Published π0.5 checkpoints do not ship PaliGemma's tokenizer; say where it is.
-            return Err(PolicyError::Input(format!(
-                "{} has no tokenizer.json: pass --tokenizer PATH (PaliGemma's tokenizer.json, from google/paligemma-3b-pt-224, or openpi's paligemma_tokenizer.model)",
-                dir.display()
-            )));
-        }
-        let max_len = model.config().tokenizer_max_length;
-        let tokenizer =
-            PromptTokenizer::from_file(&tokenizer_path, max_len).map_err(preprocess_error)?;
         let (normalizer, warnings) = Normalizer::load(dir).map_err(preprocess_error)?;
         let cfg = model.config();
         let action_dim = cfg

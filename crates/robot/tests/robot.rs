@@ -121,3 +121,20 @@ fn checkpoint_without_tokenizer_says_where_to_get_one() {
     let tokenizer = demo().join("tokenizer.json");
     assert!(RobotPolicy::load(tmp.path(), Some(&tokenizer), Precision::F32, &Device::Cpu).is_ok());
 }
+
+/// The tokenizer is looked for before the weights are read: a checkpoint without one says so
+/// even when its weights would not load (a user learns it before a 14 GB download is read).
+#[test]
+fn a_missing_tokenizer_is_reported_before_the_weights_load() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::copy(demo().join("config.json"), tmp.path().join("config.json")).unwrap();
+    std::fs::write(tmp.path().join("model.safetensors"), b"not weights").unwrap();
+    let error = RobotPolicy::load(tmp.path(), None, Precision::F32, &Device::Cpu)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        error.contains("has no tokenizer.json: pass --tokenizer PATH"),
+        "{error}"
+    );
+}
