@@ -8,8 +8,7 @@ use anyhow::{bail, Context, Result};
 use autohorizon::alg::AutoHorizonConfig;
 use autohorizon::strategy::{ChunkRequest, HorizonStrategy, PredictedChunk, Strategy};
 use candle_core::{Device, Tensor};
-use vla_policy::AttentionCapture;
-use vla_policy::{ModelConfig, Pi05, RawInputs, SampleOptions};
+use vla_policy::{AttentionCapture, ModelConfig, Pi05, RawInputs, SampleOptions};
 use vla_robot::{strategy_chunk, Intervention, Observation, Precision, RobotPolicy, StepSelection};
 
 use crate::output::{chunk_table, json_rows, write_safetensors, CAPTURED_STEPS_KEY, DUMP_TENSOR};
