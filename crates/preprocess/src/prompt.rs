@@ -148,6 +148,11 @@ impl PromptTokenizer {
                 max_len,
             });
         }
+        // tokenizers 0.23 panics (`expect("Helper")` in its decoder deserializer) on a JSON
+        // syntax error inside the "decoder" object; checking the syntax first keeps a corrupt
+        // file an error.
+        serde_json::from_slice::<serde_json::Value>(&bytes)
+            .map_err(|e| err(format!("not valid JSON: {e}")))?;
         let mut tokenizer = Tokenizer::from_bytes(&bytes).map_err(|e| err(e.to_string()))?;
         let (pad_id, pad_token) = match tokenizer.token_to_id("<pad>") {
             Some(id) => (id, "<pad>".to_string()),
