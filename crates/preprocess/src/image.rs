@@ -82,7 +82,7 @@ pub fn load_image(path: impl AsRef<Path>) -> Result<RgbImage> {
     let path = path.as_ref();
     let err = |reason: String| PreprocessError::UnreadableImage {
         path: path.to_path_buf(),
-        reason,
+        reason: one_line(&reason),
     };
     let reader = ::image::ImageReader::open(path).map_err(|e| err(e.to_string()))?;
     let reader = reader
@@ -96,8 +96,14 @@ pub fn load_image(path: impl AsRef<Path>) -> Result<RgbImage> {
 /// Decode encoded image bytes (PNG, JPEG, BMP) to RGB.
 pub fn decode_image(bytes: &[u8]) -> Result<RgbImage> {
     let img = ::image::load_from_memory(bytes)
-        .map_err(|e| PreprocessError::UndecodableImage(e.to_string()))?;
+        .map_err(|e| PreprocessError::UndecodableImage(one_line(&e.to_string())))?;
     Ok(from_dynamic(img))
+}
+
+/// A decoder's message on one line: the JPEG decoder's I/O errors end in a newline, and these
+/// messages go to operator logs and websocket replies, which are one line per error.
+fn one_line(reason: &str) -> String {
+    reason.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
 // ---- Pillow Resample.c port ------------------------------------------------

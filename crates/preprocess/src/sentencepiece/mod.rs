@@ -138,7 +138,8 @@ impl SentencePiece {
         let mut bytes_seen: [Option<u32>; 256] = [None; 256];
         for (i, p) in model.pieces.iter().enumerate() {
             let id = i as u32;
-            let shown = String::from_utf8_lossy(&p.piece);
+            // Escaped: a corrupt file's "piece" may hold newlines, and errors are one line.
+            let shown = String::from_utf8_lossy(&p.piece).escape_debug().to_string();
             if p.piece.is_empty() {
                 return Err(SpmError::Invalid(format!("piece {i} is empty")));
             }
