@@ -147,8 +147,12 @@ impl WireObservation {
     /// Like [`get`](Self::get) but a missing key is an error listing the keys that were sent.
     pub fn require(&self, name: &str) -> Result<&Value, ObservationError> {
         self.get(name).ok_or_else(|| {
-            let mut available: Vec<&str> = self.keys().collect();
-            available.truncate(32);
+            // The peer's keys, escaped: the reason sent back is one line.
+            let available: Vec<String> = self
+                .keys()
+                .take(32)
+                .map(|k| k.escape_debug().to_string())
+                .collect();
             ObservationError::Missing {
                 key: name.to_string(),
                 available: available.join(", "),

@@ -211,6 +211,7 @@ impl<'a> Reader<'a> {
                 special = true;
             }
             if !seen.insert(key.clone()) {
+                let key = key.escape_debug();
                 return Err(self.invalid(kat, format!("duplicate map key '{key}'")));
             }
             entries.push((key, v));
@@ -239,7 +240,10 @@ fn dtype_of(entries: &mut Vec<(String, Value)>) -> Result<DType, DecodeError> {
         }
         None => return Err(DecodeError::NdArray("missing 'dtype'".into())),
     };
-    DType::parse(&s).ok_or_else(|| DecodeError::NdArray(format!("unsupported dtype '{s}'")))
+    // Escaped: the peer's text goes into a one-line error reason.
+    DType::parse(&s).ok_or_else(|| {
+        DecodeError::NdArray(format!("unsupported dtype '{}'", s.escape_debug()))
+    })
 }
 
 fn numpy_from_map(mut entries: Vec<(String, Value)>) -> Result<Value, DecodeError> {
