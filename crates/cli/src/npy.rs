@@ -39,34 +39,39 @@ fn parse(bytes: &[u8]) -> Result<NpyArray> {
         Ok(header[at + key.len()..].trim_start())
     };
     let descr = field("descr")?;
-    let width = if descr.starts_with("'<f4'") {
+    let width: usize = if descr.starts_with("'<f4'") {
         4
     } else if descr.starts_with("'<f8'") {
         8
     } else {
         bail!(
             "dtype {} is not little-endian float32 or float64",
-            descr.split(',').next().unwrap_or(descr)
+            escape_controls(descr.split([',', '}']).next().unwrap_or(descr).trim())
         );
     };
     if field("fortran_order")?.starts_with("True") {
         bail!("Fortran-ordered arrays are not supported; save with np.ascontiguousarray");
     }
-    let shape_text = field("shape")?;
+    let shape_text = field("shape")?
+        .strip_prefix('(')
+        .context("malformed shape: not a tuple")?;
     let close = shape_text.find(')').context("malformed shape")?;
-    let shape = shape_text[1..close]
+    let shape = shape_text[..close]
         .split(',')
         .map(str::trim)
         .filter(|s| !s.is_empty())
         .map(|s| s.parse::<usize>().context("malformed shape"))
         .collect::<Result<Vec<_>>>()?;
-    let count: usize = shape.iter().product();
+    // Checked: a wrapped product would let a tiny file claim a huge shape.
+    let needed = shape
+        .iter()
+        .try_fold(width, |n, &d| n.checked_mul(d))
+        .with_context(|| format!("shape {shape:?} is too large for any file"))?;
     let body = &bytes[header_start + header_len..];
-    if body.len() != count * width {
+    if body.len() != needed {
         bail!(
-            "holds {} bytes of data, shape {shape:?} needs {}",
+            "holds {} bytes of data, shape {shape:?} needs {needed}",
             body.len(),
-            count * width
         );
     }
     let data = if width == 4 {
@@ -79,4 +84,14 @@ fn parse(bytes: &[u8]) -> Result<NpyArray> {
             .collect()
     };
     Ok(NpyArray { shape, data })
+}
+
+/// The file's text with control characters escaped, to stay on the one `error:` line.
+fn escape_controls(text: &str) -> String {
+    text.chars()
+        .map(|c| match c.is_control() {
+            true => c.escape_default().to_string(),
+            false => c.to_string(),
+        })
+        .collect()
 }
