@@ -148,11 +148,7 @@ impl WireObservation {
     pub fn require(&self, name: &str) -> Result<&Value, ObservationError> {
         self.get(name).ok_or_else(|| {
             // The peer's keys, escaped: the reason sent back is one line.
-            let available: Vec<String> = self
-                .keys()
-                .take(32)
-                .map(|k| k.escape_debug().to_string())
-                .collect();
+            let available: Vec<String> = self.keys().take(32).map(codec::escape_controls).collect();
             ObservationError::Missing {
                 key: name.to_string(),
                 available: available.join(", "),

@@ -139,7 +139,13 @@ impl SentencePiece {
         for (i, p) in model.pieces.iter().enumerate() {
             let id = i as u32;
             // Escaped: a corrupt file's "piece" may hold newlines, and errors are one line.
-            let shown = String::from_utf8_lossy(&p.piece).escape_debug().to_string();
+            let shown: String = String::from_utf8_lossy(&p.piece)
+                .chars()
+                .map(|c| match c.is_control() {
+                    true => c.escape_default().to_string(),
+                    false => c.to_string(),
+                })
+                .collect();
             if p.piece.is_empty() {
                 return Err(SpmError::Invalid(format!("piece {i} is empty")));
             }

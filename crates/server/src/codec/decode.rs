@@ -211,7 +211,7 @@ impl<'a> Reader<'a> {
                 special = true;
             }
             if !seen.insert(key.clone()) {
-                let key = key.escape_debug();
+                let key = escape_controls(&key);
                 return Err(self.invalid(kat, format!("duplicate map key '{key}'")));
             }
             entries.push((key, v));
@@ -241,9 +241,8 @@ fn dtype_of(entries: &mut Vec<(String, Value)>) -> Result<DType, DecodeError> {
         None => return Err(DecodeError::NdArray("missing 'dtype'".into())),
     };
     // Escaped: the peer's text goes into a one-line error reason.
-    DType::parse(&s).ok_or_else(|| {
-        DecodeError::NdArray(format!("unsupported dtype '{}'", s.escape_debug()))
-    })
+    DType::parse(&s)
+        .ok_or_else(|| DecodeError::NdArray(format!("unsupported dtype '{}'", escape_controls(&s))))
 }
 
 fn numpy_from_map(mut entries: Vec<(String, Value)>) -> Result<Value, DecodeError> {
@@ -290,4 +289,14 @@ fn numpy_from_map(mut entries: Vec<(String, Value)>) -> Result<Value, DecodeErro
         dtype,
         value: Box::new(value),
     }))
+}
+
+/// A peer's text with control characters escaped (quotes kept as they are): reasons are one line.
+pub(crate) fn escape_controls(text: &str) -> String {
+    text.chars()
+        .map(|c| match c.is_control() {
+            true => c.escape_default().to_string(),
+            false => c.to_string(),
+        })
+        .collect()
 }
