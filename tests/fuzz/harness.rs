@@ -176,7 +176,11 @@ pub fn number_spans(data: &[u8]) -> Vec<(usize, usize)> {
     let mut i = 0;
     while i < data.len() {
         if data[i].is_ascii_digit() {
-            let start = if i > 0 && data[i - 1] == b'-' { i - 1 } else { i };
+            let start = if i > 0 && data[i - 1] == b'-' {
+                i - 1
+            } else {
+                i
+            };
             let mut end = i;
             while end < data.len() && (data[end].is_ascii_digit() || b".eE+-".contains(&data[end]))
             {
@@ -250,7 +254,11 @@ pub fn mutate_once(rng: &mut Rng, data: &mut Vec<u8>, other: &[u8], hot: usize) 
         5 => {
             // insert junk
             let p = position(rng, len + 1, hot);
-            let n = if rng.chance(1, 8) { 1 + rng.below(4096) } else { 1 + rng.below(32) };
+            let n = if rng.chance(1, 8) {
+                1 + rng.below(4096)
+            } else {
+                1 + rng.below(32)
+            };
             let junk: Vec<u8> = if rng.chance(1, 2) {
                 (0..n).map(|_| rng.next_u64() as u8).collect()
             } else {
@@ -278,7 +286,9 @@ pub fn mutate_once(rng: &mut Rng, data: &mut Vec<u8>, other: &[u8], hot: usize) 
             let p = position(rng, len, hot);
             let mut v = *rng.pick(INTERESTING);
             if rng.chance(1, 4) {
-                v = (len as u64).wrapping_add(rng.below(3) as u64).wrapping_sub(1);
+                v = (len as u64)
+                    .wrapping_add(rng.below(3) as u64)
+                    .wrapping_sub(1);
             }
             let (le, be) = (v.to_le_bytes(), v.to_be_bytes());
             let bytes = if rng.chance(1, 2) {
@@ -329,7 +339,10 @@ pub fn safetensors_hot(data: &[u8]) -> usize {
 }
 
 fn replace_after(rng: &mut Rng, text: &mut String, key: &str, close: char, with: &[&str]) -> bool {
-    let starts: Vec<usize> = text.match_indices(key).map(|(i, _)| i + key.len()).collect();
+    let starts: Vec<usize> = text
+        .match_indices(key)
+        .map(|(i, _)| i + key.len())
+        .collect();
     if starts.is_empty() {
         return false;
     }
@@ -355,7 +368,9 @@ pub fn mutate_safetensors(rng: &mut Rng, seeds: &[Vec<u8>]) -> Vec<u8> {
         0 => {
             let v = *rng.pick(INTERESTING);
             let v = if rng.chance(1, 3) {
-                (text.len() as u64).wrapping_add(rng.below(5) as u64).wrapping_sub(2)
+                (text.len() as u64)
+                    .wrapping_add(rng.below(5) as u64)
+                    .wrapping_sub(2)
             } else {
                 v
             };
@@ -410,7 +425,9 @@ pub fn mutate_safetensors(rng: &mut Rng, seeds: &[Vec<u8>]) -> Vec<u8> {
                 &mut text,
                 "\"dtype\":\"",
                 '"',
-                &["F64", "F16", "BF16", "I8", "U8", "BOOL", "F8_E4M3", "I64", "XX", "", "F4"],
+                &[
+                    "F64", "F16", "BF16", "I8", "U8", "BOOL", "F8_E4M3", "I64", "XX", "", "F4",
+                ],
             );
         }
         4 => {
@@ -526,7 +543,9 @@ pub fn run_cases(
                     .unwrap_or_else(|| "non-string panic".into());
                 Some(format!("panicked: {msg}"))
             }
-            Ok(_) if largest > SOFT_ALLOC_LIMIT => Some(format!("allocated {largest} bytes at once")),
+            Ok(_) if largest > SOFT_ALLOC_LIMIT => {
+                Some(format!("allocated {largest} bytes at once"))
+            }
             Ok(Outcome::Accepted) => {
                 accepted += 1;
                 None
@@ -573,7 +592,14 @@ pub fn run_cases(
         let list: Vec<String> = failures
             .iter()
             .take(20)
-            .map(|f| format!("  {}: {}\n    input saved to {}", f.case, f.reason, f.saved.display()))
+            .map(|f| {
+                format!(
+                    "  {}: {}\n    input saved to {}",
+                    f.case,
+                    f.reason,
+                    f.saved.display()
+                )
+            })
             .collect();
         panic!(
             "fuzz target `{target}` (seed {seed:#x}): {} of {total} cases failed:\n{}",

@@ -42,11 +42,26 @@ fn mutate_json(rng: &mut Rng, seeds: &[Vec<u8>]) -> Vec<u8> {
 }
 
 const CONFIG_REGRESSIONS: &[(&str, &str)] = &[
-    ("zero kv heads", r#"{"architecture": {"vlm": {"width": 64, "depth": 2, "mlp_dim": 128, "num_heads": 4, "num_kv_heads": 0, "head_dim": 16}}}"#),
-    ("huge sizes", r#"{"architecture": {"vlm": {"width": 1000000000000, "depth": 1000000000000, "mlp_dim": 1000000000000, "num_heads": 1000000000000, "num_kv_heads": 1, "head_dim": 2, "vocab_size": 18446744073709551615}, "expert": {"width": 2, "depth": 1000000000000, "mlp_dim": 1, "num_heads": 1, "num_kv_heads": 1, "head_dim": 2}}}"#),
-    ("vision zero patch", r#"{"architecture": {"vision": {"hidden_size": 32, "intermediate_size": 64, "num_hidden_layers": 2, "num_attention_heads": 2, "patch_size": 0, "image_size": 28}}}"#),
-    ("vision huge image", r#"{"image_resolution": [18446744073709551615, 18446744073709551615]}"#),
-    ("negative feature shape", r#"{"input_features": {"observation.state": {"type": "STATE", "shape": [-1]}}}"#),
+    (
+        "zero kv heads",
+        r#"{"architecture": {"vlm": {"width": 64, "depth": 2, "mlp_dim": 128, "num_heads": 4, "num_kv_heads": 0, "head_dim": 16}}}"#,
+    ),
+    (
+        "huge sizes",
+        r#"{"architecture": {"vlm": {"width": 1000000000000, "depth": 1000000000000, "mlp_dim": 1000000000000, "num_heads": 1000000000000, "num_kv_heads": 1, "head_dim": 2, "vocab_size": 18446744073709551615}, "expert": {"width": 2, "depth": 1000000000000, "mlp_dim": 1, "num_heads": 1, "num_kv_heads": 1, "head_dim": 2}}}"#,
+    ),
+    (
+        "vision zero patch",
+        r#"{"architecture": {"vision": {"hidden_size": 32, "intermediate_size": 64, "num_hidden_layers": 2, "num_attention_heads": 2, "patch_size": 0, "image_size": 28}}}"#,
+    ),
+    (
+        "vision huge image",
+        r#"{"image_resolution": [18446744073709551615, 18446744073709551615]}"#,
+    ),
+    (
+        "negative feature shape",
+        r#"{"input_features": {"observation.state": {"type": "STATE", "shape": [-1]}}}"#,
+    ),
     ("not an object", "[1, 2, 3]"),
     ("nan period", r#"{"min_period": NaN}"#),
 ];
@@ -60,7 +75,9 @@ fn fuzz_config_json() {
         .map(|(n, t)| (*n, t.as_bytes().to_vec()))
         .collect();
     let seed = 0x5eed_c0f1;
-    let inputs = corpus(seed, cases(20000), &seeds, &regressions, |rng| mutate_json(rng, &seeds));
+    let inputs = corpus(seed, cases(20000), &seeds, &regressions, |rng| {
+        mutate_json(rng, &seeds)
+    });
     run_cases("policy/config.json", seed, inputs, |bytes| {
         let text = String::from_utf8_lossy(bytes);
         match ModelConfig::from_json(&text, path) {
@@ -118,7 +135,9 @@ fn fuzz_checkpoint_safetensors() {
     let tmp = TempCheckpoint::new();
     let target = tmp.path.join("model.safetensors");
     let seed = 0x5eed_5afe;
-    let inputs = corpus(seed, cases(2000), &seeds, &regressions, |rng| mutate_safetensors(rng, &seeds));
+    let inputs = corpus(seed, cases(2000), &seeds, &regressions, |rng| {
+        mutate_safetensors(rng, &seeds)
+    });
     run_cases("policy/model.safetensors", seed, inputs, |bytes| {
         std::fs::write(&target, bytes).unwrap();
         load_outcome(&tmp.path)
@@ -151,12 +170,27 @@ fn fuzz_shard_index() {
     let index = sharded(&tmp.path);
     let seeds = vec![index.clone()];
     let regressions: Vec<(&str, Vec<u8>)> = vec![
-        ("weight_map not an object", br#"{"weight_map": [1, 2]}"#.to_vec()),
-        ("entry not a string", br#"{"weight_map": {"a": 3}}"#.to_vec()),
-        ("parent directory", br#"{"weight_map": {"a": ".."}}"#.to_vec()),
-        ("absolute path", br#"{"weight_map": {"a": "/etc/passwd"}}"#.to_vec()),
+        (
+            "weight_map not an object",
+            br#"{"weight_map": [1, 2]}"#.to_vec(),
+        ),
+        (
+            "entry not a string",
+            br#"{"weight_map": {"a": 3}}"#.to_vec(),
+        ),
+        (
+            "parent directory",
+            br#"{"weight_map": {"a": ".."}}"#.to_vec(),
+        ),
+        (
+            "absolute path",
+            br#"{"weight_map": {"a": "/etc/passwd"}}"#.to_vec(),
+        ),
         ("empty file name", br#"{"weight_map": {"a": ""}}"#.to_vec()),
-        ("the directory itself", br#"{"weight_map": {"a": "."}}"#.to_vec()),
+        (
+            "the directory itself",
+            br#"{"weight_map": {"a": "."}}"#.to_vec(),
+        ),
         ("empty map", br#"{"weight_map": {}}"#.to_vec()),
     ];
     let target = tmp.path.join("model.safetensors.index.json");
@@ -174,25 +208,39 @@ fn fuzz_shard_index() {
                 "",
                 ".",
             ]);
-            let from = *rng.pick(&["model-00001-of-00002.safetensors", "model-00002-of-00002.safetensors"]);
+            let from = *rng.pick(&[
+                "model-00001-of-00002.safetensors",
+                "model-00002-of-00002.safetensors",
+            ]);
             data = text.replacen(from, with, 1 + rng.below(3)).into_bytes();
         }
         data
     });
-    run_cases("policy/model.safetensors.index.json", seed, inputs, |bytes| {
-        std::fs::write(&target, bytes).unwrap();
-        load_outcome(&tmp.path)
-    });
+    run_cases(
+        "policy/model.safetensors.index.json",
+        seed,
+        inputs,
+        |bytes| {
+            std::fs::write(&target, bytes).unwrap();
+            load_outcome(&tmp.path)
+        },
+    );
 }
 
 #[test]
 fn fuzz_checkpoint_config() {
     let tmp = TempCheckpoint::new();
-    std::fs::copy(fixture_dir().join("model.safetensors"), tmp.path.join("model.safetensors")).unwrap();
+    std::fs::copy(
+        fixture_dir().join("model.safetensors"),
+        tmp.path.join("model.safetensors"),
+    )
+    .unwrap();
     let seeds = vec![read(&fixture_dir().join("config.json"))];
     let target = tmp.path.join("config.json");
     let seed = 0x5eed_c0ad;
-    let inputs = corpus(seed, cases(1000), &seeds, &[], |rng| mutate_json(rng, &seeds));
+    let inputs = corpus(seed, cases(1000), &seeds, &[], |rng| {
+        mutate_json(rng, &seeds)
+    });
     run_cases("policy/config.json+load", seed, inputs, |bytes| {
         std::fs::write(&target, bytes).unwrap();
         load_outcome(&tmp.path)

@@ -58,7 +58,8 @@ impl TempDir {
         use std::sync::atomic::{AtomicUsize, Ordering};
         static NEXT: AtomicUsize = AtomicUsize::new(0);
         let n = NEXT.fetch_add(1, Ordering::Relaxed);
-        let d = std::env::temp_dir().join(format!("vla-preprocess-fuzz-{}-{n}", std::process::id()));
+        let d =
+            std::env::temp_dir().join(format!("vla-preprocess-fuzz-{}-{n}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
         Self(d)
@@ -121,25 +122,39 @@ fn fuzz_lerobot_processor_json() {
     });
     let pre = read(&fix("ckpt_lerobot_quantiles").join(PRE));
     let post = read(&fix("ckpt_lerobot_quantiles").join(POST));
-    run_cases("preprocess/lerobot processor json", seed, inputs, |framed| {
-        // Unframed inputs (seeds, regressions) go to the preprocessor.
-        let (which, data) = match framed.iter().position(|&b| b == 0) {
-            Some(i) if framed[..i] == *PRE.as_bytes() || framed[..i] == *POST.as_bytes() => {
-                (std::str::from_utf8(&framed[..i]).unwrap(), &framed[i + 1..])
-            }
-            _ => (PRE, framed),
-        };
-        std::fs::write(dir.path().join(PRE), if which == PRE { data } else { &pre }).unwrap();
-        std::fs::write(dir.path().join(POST), if which == POST { data } else { &post }).unwrap();
-        load_normalizer(dir.path())
-    });
+    run_cases(
+        "preprocess/lerobot processor json",
+        seed,
+        inputs,
+        |framed| {
+            // Unframed inputs (seeds, regressions) go to the preprocessor.
+            let (which, data) = match framed.iter().position(|&b| b == 0) {
+                Some(i) if framed[..i] == *PRE.as_bytes() || framed[..i] == *POST.as_bytes() => {
+                    (std::str::from_utf8(&framed[..i]).unwrap(), &framed[i + 1..])
+                }
+                _ => (PRE, framed),
+            };
+            std::fs::write(dir.path().join(PRE), if which == PRE { data } else { &pre }).unwrap();
+            std::fs::write(
+                dir.path().join(POST),
+                if which == POST { data } else { &post },
+            )
+            .unwrap();
+            load_normalizer(dir.path())
+        },
+    );
 }
 
 #[test]
 fn fuzz_lerobot_stats_safetensors() {
     let seeds: Vec<Vec<u8>> = ["ckpt_lerobot_quantiles", "ckpt_lerobot_meanstd"]
         .iter()
-        .flat_map(|d| [read(&fix(d).join(PRE_STATS)), read(&fix(d).join(POST_STATS))])
+        .flat_map(|d| {
+            [
+                read(&fix(d).join(PRE_STATS)),
+                read(&fix(d).join(POST_STATS)),
+            ]
+        })
         .collect();
     let regressions: Vec<(&str, Vec<u8>)> = vec![
         ("empty", Vec::new()),
@@ -160,12 +175,19 @@ fn fuzz_lerobot_stats_safetensors() {
     ];
     let dir = copy_dir("ckpt_lerobot_quantiles");
     let seed = 0x5eed_57a7;
-    let inputs = corpus(seed, cases(2000), &seeds, &regressions, |rng| mutate_safetensors(rng, &seeds));
-    let target = dir.path().join(PRE_STATS);
-    run_cases("preprocess/lerobot stats safetensors", seed, inputs, |bytes| {
-        std::fs::write(&target, bytes).unwrap();
-        load_normalizer(dir.path())
+    let inputs = corpus(seed, cases(2000), &seeds, &regressions, |rng| {
+        mutate_safetensors(rng, &seeds)
     });
+    let target = dir.path().join(PRE_STATS);
+    run_cases(
+        "preprocess/lerobot stats safetensors",
+        seed,
+        inputs,
+        |bytes| {
+            std::fs::write(&target, bytes).unwrap();
+            load_normalizer(dir.path())
+        },
+    );
 }
 
 #[test]
@@ -180,7 +202,9 @@ fn fuzz_openpi_norm_stats() {
     let dir = TempDir::new();
     let target = dir.path().join("norm_stats.json");
     let seed = 0x5eed_0be1;
-    let inputs = corpus(seed, cases(3000), &seeds, &regressions, |rng| mutate_json(rng, &seeds));
+    let inputs = corpus(seed, cases(3000), &seeds, &regressions, |rng| {
+        mutate_json(rng, &seeds)
+    });
     run_cases("preprocess/norm_stats.json", seed, inputs, |bytes| {
         std::fs::write(&target, bytes).unwrap();
         load_normalizer(dir.path())
@@ -213,20 +237,33 @@ fn fuzz_tokenizer_json() {
             let t = String::from_utf8(read(&fix("tokenizer.json"))).unwrap();
             let at = t.find("\"decoder\"").expect("fixture has a decoder");
             let brace = at + t[at..].find('{').unwrap();
-            format!("{}{{\"type\" \"ByteFallback\"}}{}", &t[..brace], &t[brace + 1..]).into_bytes()
+            format!(
+                "{}{{\"type\" \"ByteFallback\"}}{}",
+                &t[..brace],
+                &t[brace + 1..]
+            )
+            .into_bytes()
         }),
         ("decoder nested past the recursion limit", {
             let t = String::from_utf8(read(&fix("tokenizer.json"))).unwrap();
             let at = t.find("\"decoder\"").expect("fixture has a decoder");
             let brace = at + t[at..].find('{').unwrap();
-            format!("{}{}{}{}", &t[..brace], "[".repeat(200), "]".repeat(200), &t[brace..])
-                .into_bytes()
+            format!(
+                "{}{}{}{}",
+                &t[..brace],
+                "[".repeat(200),
+                "]".repeat(200),
+                &t[brace..]
+            )
+            .into_bytes()
         }),
     ];
     let dir = TempDir::new();
     let target = dir.path().join("tokenizer.json");
     let seed = 0x5eed_70c1;
-    let inputs = corpus(seed, cases(1000), &seeds, &regressions, |rng| mutate_json(rng, &seeds));
+    let inputs = corpus(seed, cases(1000), &seeds, &regressions, |rng| {
+        mutate_json(rng, &seeds)
+    });
     run_cases("preprocess/tokenizer.json", seed, inputs, |bytes| {
         std::fs::write(&target, bytes).unwrap();
         match PromptTokenizer::from_file(&target, 24) {
@@ -256,7 +293,9 @@ fn mutate_proto(rng: &mut Rng, seeds: &[Vec<u8>]) -> Vec<u8> {
         let with: &[u8] = *rng.pick(&[
             &[0xff, 0xff, 0xff, 0xff, 0x0f][..],
             &[0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01][..],
-            &[0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x01][..],
+            &[
+                0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x01,
+            ][..],
             &[0x0b][..],
             &[0x0d, 0, 0, 0x80, 0x7f][..],
             &[0x1a, 0x02, 0x18, 0x01][..],
@@ -273,20 +312,40 @@ fn fuzz_sentencepiece_model() {
     let seeds = spm_seeds();
     let regressions: Vec<(&str, Vec<u8>)> = vec![
         ("empty", Vec::new()),
-        ("huge piece length", vec![0x0a, 0xff, 0xff, 0xff, 0xff, 0x0f]),
+        (
+            "huge piece length",
+            vec![0x0a, 0xff, 0xff, 0xff, 0xff, 0x0f],
+        ),
         ("one empty piece", vec![0x0a, 0x00]),
-        ("unk only", vec![0x0a, 0x09, 0x0a, 0x05, b'<', b'u', b'n', b'k', b'>', 0x18, 0x02]),
+        (
+            "unk only",
+            vec![
+                0x0a, 0x09, 0x0a, 0x05, b'<', b'u', b'n', b'k', b'>', 0x18, 0x02,
+            ],
+        ),
         // Its error message quoted the piece raw, newline and all.
-        ("byte piece holding a newline", vec![0x0a, 0x07, 0x0a, 0x03, b'a', b'\n', b'b', 0x18, 0x06]),
+        (
+            "byte piece holding a newline",
+            vec![0x0a, 0x07, 0x0a, 0x03, b'a', b'\n', b'b', 0x18, 0x06],
+        ),
     ];
     let seed = 0x5eed_5b1e;
-    let inputs = corpus(seed, cases(6000), &seeds, &regressions, |rng| mutate_proto(rng, &seeds));
+    let inputs = corpus(seed, cases(6000), &seeds, &regressions, |rng| {
+        mutate_proto(rng, &seeds)
+    });
     run_cases("preprocess/sentencepiece .model", seed, inputs, |bytes| {
         match SentencePiece::from_bytes(bytes) {
             Ok(sp) => {
-                for text in ["Task: pick up the cube, State: 1 2 255;\nAction: ", "  a\u{3000}b  \u{ff21}", ""] {
+                for text in [
+                    "Task: pick up the cube, State: 1 2 255;\nAction: ",
+                    "  a\u{3000}b  \u{ff21}",
+                    "",
+                ] {
                     for id in sp.encode(text) {
-                        assert!((id as usize) < sp.vocab_size(), "id {id} out of the vocabulary");
+                        assert!(
+                            (id as usize) < sp.vocab_size(),
+                            "id {id} out of the vocabulary"
+                        );
                     }
                 }
                 Outcome::Accepted
@@ -302,7 +361,9 @@ fn fuzz_sentencepiece_through_prompt_tokenizer() {
     let dir = TempDir::new();
     let target = dir.path().join("tokenizer.model");
     let seed = 0x5eed_5b1f;
-    let inputs = corpus(seed, cases(500), &seeds, &[], |rng| mutate_proto(rng, &seeds));
+    let inputs = corpus(seed, cases(500), &seeds, &[], |rng| {
+        mutate_proto(rng, &seeds)
+    });
     run_cases("preprocess/PromptTokenizer .model", seed, inputs, |bytes| {
         std::fs::write(&target, bytes).unwrap();
         match PromptTokenizer::from_file(&target, 24) {
@@ -370,8 +431,12 @@ fn fuzz_decode_image() {
         ("bmp magic only", b"BM".to_vec()),
     ];
     let seed = 0x5eed_1a6e;
-    let inputs = corpus(seed, cases(3000), &seeds, &regressions, |rng| mutate_image(rng, &seeds));
-    run_cases("preprocess/decode_image", seed, inputs, |bytes| image_outcome(decode_image(bytes)));
+    let inputs = corpus(seed, cases(3000), &seeds, &regressions, |rng| {
+        mutate_image(rng, &seeds)
+    });
+    run_cases("preprocess/decode_image", seed, inputs, |bytes| {
+        image_outcome(decode_image(bytes))
+    });
 }
 
 #[test]
@@ -379,7 +444,9 @@ fn fuzz_load_image() {
     let seeds = image_seeds();
     let dir = TempDir::new();
     let seed = 0x5eed_1a6f;
-    let inputs = corpus(seed, cases(400), &seeds, &[], |rng| mutate_image(rng, &seeds));
+    let inputs = corpus(seed, cases(400), &seeds, &[], |rng| {
+        mutate_image(rng, &seeds)
+    });
     // A file name whose extension lies: load_image guesses the format from the content.
     let target = dir.path().join("cam0.png");
     run_cases("preprocess/load_image", seed, inputs, |bytes| {

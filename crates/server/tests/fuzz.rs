@@ -12,25 +12,48 @@ use vla_server::codec::{self, DType, NdArray, NpScalar, Value};
 use vla_server::WireObservation;
 
 fn fixture(name: &str) -> Vec<u8> {
-    std::fs::read(format!("{}/tests/fixtures/{name}", env!("CARGO_MANIFEST_DIR"))).expect("fixture")
+    std::fs::read(format!(
+        "{}/tests/fixtures/{name}",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .expect("fixture")
 }
 
 /// Valid client messages: the openpi-client fixtures, and observations in every layout and
 /// dtype the accessors accept.
 fn seeds() -> Vec<Vec<u8>> {
-    let mut seeds: Vec<Vec<u8>> = ["obs_libero.msgpack", "dtypes.msgpack", "reply_openpi.msgpack", "truncated.msgpack"]
-        .iter()
-        .map(|n| fixture(n))
-        .collect();
+    let mut seeds: Vec<Vec<u8>> = [
+        "obs_libero.msgpack",
+        "dtypes.msgpack",
+        "reply_openpi.msgpack",
+        "truncated.msgpack",
+    ]
+    .iter()
+    .map(|n| fixture(n))
+    .collect();
     let hwc: Vec<u8> = (0..4 * 5 * 3).map(|i| (i * 7) as u8).collect();
     let chw_f32: Vec<f32> = (0..3 * 4 * 2).map(|i| i as f32 / 24.0).collect();
     let observation = WireObservation::new()
-        .with("observation/image", NdArray::from_u8(vec![4, 5, 3], hwc.clone()).unwrap())
-        .with("observation/wrist_image", NdArray::from_f32(vec![1, 3, 4, 2], &chw_f32).unwrap())
-        .with("observation/state", NdArray::from_f32(vec![1, 4], &[0.5, -1.0, 2.0, 0.0]).unwrap())
+        .with(
+            "observation/image",
+            NdArray::from_u8(vec![4, 5, 3], hwc.clone()).unwrap(),
+        )
+        .with(
+            "observation/wrist_image",
+            NdArray::from_f32(vec![1, 3, 4, 2], &chw_f32).unwrap(),
+        )
+        .with(
+            "observation/state",
+            NdArray::from_f32(vec![1, 4], &[0.5, -1.0, 2.0, 0.0]).unwrap(),
+        )
         .with(
             "observation/joints",
-            NdArray::new(DType::I64, vec![2], [3i64.to_le_bytes(), (-4i64).to_le_bytes()].concat()).unwrap(),
+            NdArray::new(
+                DType::I64,
+                vec![2],
+                [3i64.to_le_bytes(), (-4i64).to_le_bytes()].concat(),
+            )
+            .unwrap(),
         )
         .with("prompt", "pick up the cube")
         .with(
@@ -46,16 +69,34 @@ fn seeds() -> Vec<Vec<u8>> {
         .with(
             "observation",
             Value::map([
-                ("state", Value::Array(vec![Value::Int(1), Value::Float(0.5), Value::UInt(u64::MAX)])),
+                (
+                    "state",
+                    Value::Array(vec![
+                        Value::Int(1),
+                        Value::Float(0.5),
+                        Value::UInt(u64::MAX),
+                    ]),
+                ),
                 (
                     "images",
-                    Value::map([("base_0_rgb", NdArray::from_u8(vec![2, 2, 3], vec![9; 12]).unwrap().into())]),
+                    Value::map([(
+                        "base_0_rgb",
+                        NdArray::from_u8(vec![2, 2, 3], vec![9; 12]).unwrap().into(),
+                    )]),
                 ),
             ]),
         )
         .with(
             "prompt",
-            NdArray::new(DType::parse("<U3").unwrap(), vec![], "abc".chars().flat_map(|c| (c as u32).to_le_bytes()).collect()).unwrap(),
+            NdArray::new(
+                DType::parse("<U3").unwrap(),
+                vec![],
+                "abc"
+                    .chars()
+                    .flat_map(|c| (c as u32).to_le_bytes())
+                    .collect(),
+            )
+            .unwrap(),
         )
         .with("flag", Value::Bin(b"bytes".to_vec()));
     seeds.push(nested.encode());
@@ -135,9 +176,16 @@ fn check_observation(obs: &WireObservation) -> Result<(), String> {
         .map(str::to_string)
         .collect();
     names.extend(
-        ["observation.state", "observation.images.base_0_rgb", "observation.image", "prompt", "observation.wrist_image", "task"]
-            .iter()
-            .map(|s| s.to_string()),
+        [
+            "observation.state",
+            "observation.images.base_0_rgb",
+            "observation.image",
+            "prompt",
+            "observation.wrist_image",
+            "task",
+        ]
+        .iter()
+        .map(|s| s.to_string()),
     );
     let mut errors: Vec<String> = Vec::new();
     for name in &names {
@@ -153,7 +201,10 @@ fn check_observation(obs: &WireObservation) -> Result<(), String> {
         ];
         errors.extend(e.into_iter().flatten());
     }
-    match errors.iter().find(|m| m.trim().is_empty() || m.contains('\n')) {
+    match errors
+        .iter()
+        .find(|m| m.trim().is_empty() || m.contains('\n'))
+    {
         Some(bad) => Err(bad.clone()),
         None => Ok(()),
     }
@@ -172,18 +223,36 @@ fn regressions() -> Vec<(&'static str, Vec<u8>)> {
             ]);
             codec::encode(&Value::map([("observation/state", v)])).unwrap()
         }),
-        ("duplicate key with a newline", vec![0x82, 0xa2, b'a', b'\n', 0xc0, 0xa2, b'a', b'\n', 0xc0]),
-        ("key with a newline, asked for another", vec![0x81, 0xa2, b'a', b'\n', 0xc0]),
-        ("array32 claiming 2^32-1 elements", vec![0xdd, 0xff, 0xff, 0xff, 0xff, 0xc0]),
-        ("map32 claiming 2^32-1 entries", vec![0xdf, 0xff, 0xff, 0xff, 0xff, 0xa1, b'a', 0xc0]),
-        ("bin32 claiming 4 GiB", vec![0xc6, 0xff, 0xff, 0xff, 0xff, 0x00]),
+        (
+            "duplicate key with a newline",
+            vec![0x82, 0xa2, b'a', b'\n', 0xc0, 0xa2, b'a', b'\n', 0xc0],
+        ),
+        (
+            "key with a newline, asked for another",
+            vec![0x81, 0xa2, b'a', b'\n', 0xc0],
+        ),
+        (
+            "array32 claiming 2^32-1 elements",
+            vec![0xdd, 0xff, 0xff, 0xff, 0xff, 0xc0],
+        ),
+        (
+            "map32 claiming 2^32-1 entries",
+            vec![0xdf, 0xff, 0xff, 0xff, 0xff, 0xa1, b'a', 0xc0],
+        ),
+        (
+            "bin32 claiming 4 GiB",
+            vec![0xc6, 0xff, 0xff, 0xff, 0xff, 0x00],
+        ),
         ("nesting bomb", vec![0x91; 100_000]),
         ("ndarray shape claiming 10^12 elements", {
             let v = Value::map([
                 ("__ndarray__", Value::Bool(true)),
                 ("data", Value::Bin(vec![0; 4])),
                 ("dtype", Value::Str("<f4".into())),
-                ("shape", Value::Array(vec![Value::Int(1_000_000), Value::Int(1_000_000)])),
+                (
+                    "shape",
+                    Value::Array(vec![Value::Int(1_000_000), Value::Int(1_000_000)]),
+                ),
             ]);
             codec::encode(&Value::map([("observation/state", v)])).unwrap()
         }),
@@ -192,7 +261,14 @@ fn regressions() -> Vec<(&'static str, Vec<u8>)> {
                 ("__ndarray__", Value::Bool(true)),
                 ("data", Value::Bin(vec![])),
                 ("dtype", Value::Str("<U1000000000".into())),
-                ("shape", Value::Array(vec![Value::Int(i64::MAX), Value::Int(i64::MAX), Value::Int(0)])),
+                (
+                    "shape",
+                    Value::Array(vec![
+                        Value::Int(i64::MAX),
+                        Value::Int(i64::MAX),
+                        Value::Int(0),
+                    ]),
+                ),
             ]);
             codec::encode(&Value::map([("prompt", v)])).unwrap()
         }),
@@ -203,28 +279,42 @@ fn regressions() -> Vec<(&'static str, Vec<u8>)> {
 fn fuzz_codec_decode() {
     let seeds = seeds();
     let seed = 0x5eed_c0de;
-    let inputs = corpus(seed, cases(100000), &seeds, &regressions(), |rng| mutate_msgpack(rng, &seeds));
-    run_cases("server/codec::decode", seed, inputs, |bytes| match codec::decode(bytes) {
-        Ok(v) => {
-            // What decodes must encode, and decode again.
-            let again = codec::encode(&v).expect("a decoded value encodes");
-            codec::decode(&again).expect("an encoded value decodes");
-            Outcome::Accepted
-        }
-        Err(e) => Outcome::Rejected(e.to_string()),
+    let inputs = corpus(seed, cases(100000), &seeds, &regressions(), |rng| {
+        mutate_msgpack(rng, &seeds)
     });
+    run_cases(
+        "server/codec::decode",
+        seed,
+        inputs,
+        |bytes| match codec::decode(bytes) {
+            Ok(v) => {
+                // What decodes must encode, and decode again.
+                let again = codec::encode(&v).expect("a decoded value encodes");
+                codec::decode(&again).expect("an encoded value decodes");
+                Outcome::Accepted
+            }
+            Err(e) => Outcome::Rejected(e.to_string()),
+        },
+    );
 }
 
 #[test]
 fn fuzz_observation_decode() {
     let seeds = seeds();
     let seed = 0x5eed_0b5e;
-    let inputs = corpus(seed, cases(60000), &seeds, &regressions(), |rng| mutate_msgpack(rng, &seeds));
-    run_cases("server/WireObservation", seed, inputs, |bytes| match WireObservation::decode(bytes) {
-        Ok(obs) => match check_observation(&obs) {
-            Ok(()) => Outcome::Accepted,
-            Err(bad) => Outcome::Rejected(bad),
-        },
-        Err(e) => Outcome::Rejected(e.to_string()),
+    let inputs = corpus(seed, cases(60000), &seeds, &regressions(), |rng| {
+        mutate_msgpack(rng, &seeds)
     });
+    run_cases(
+        "server/WireObservation",
+        seed,
+        inputs,
+        |bytes| match WireObservation::decode(bytes) {
+            Ok(obs) => match check_observation(&obs) {
+                Ok(()) => Outcome::Accepted,
+                Err(bad) => Outcome::Rejected(bad),
+            },
+            Err(e) => Outcome::Rejected(e.to_string()),
+        },
+    );
 }
