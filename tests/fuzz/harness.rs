@@ -350,7 +350,8 @@ fn replace_after(rng: &mut Rng, text: &mut String, key: &str, close: char, with:
     let Some(end) = text[start..].find(close).map(|e| start + e) else {
         return false;
     };
-    text.replace_range(start..end, *rng.pick(with));
+    let with: &&str = rng.pick(with);
+    text.replace_range(start..end, with);
     true
 }
 

@@ -59,7 +59,7 @@ fn dump_seeds() -> Vec<Vec<u8>> {
     vec![
         dump(
             &[0, 2],
-            &stochastic(&mut rng, 2 * 1 * 2 * 4, 6),
+            &stochastic(&mut rng, 2 * 2 * 4, 6), // (steps, layers = 1, heads, p) rows
             vec![2, 1, 2, 4, 6],
         ),
         dump(&[2], &stochastic(&mut rng, 2 * 5, 5), vec![1, 2, 1, 5, 5]),
@@ -161,7 +161,7 @@ fn fuzz_horizon_dump_attention() {
     let regressions: Vec<(&str, Vec<u8>)> = vec![
         ("header length only", vec![0xff; 8]),
         ("no metadata", {
-            let data = vec![0.25f32; 2 * 1 * 2 * 4 * 6];
+            let data = vec![0.25f32; 2 * 2 * 4 * 6]; // (2, 1, 2, 4, 6)
             let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_le_bytes()).collect();
             let view =
                 TensorView::new(safetensors::Dtype::F32, vec![2, 1, 2, 4, 6], &bytes).unwrap();

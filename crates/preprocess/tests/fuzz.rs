@@ -284,23 +284,27 @@ fn spm_seeds() -> Vec<Vec<u8>> {
     paths.iter().map(|p| read(p)).collect()
 }
 
+/// Byte strings spliced in by [`mutate_proto`]: overlong / huge varints, group and fixed32
+/// wire types, sub-messages with bad enum values.
+const PROTO_EDITS: &[&[u8]] = &[
+    &[0xff, 0xff, 0xff, 0xff, 0x0f],
+    &[0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01],
+    &[
+        0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x01,
+    ],
+    &[0x0b],
+    &[0x0d, 0, 0, 0x80, 0x7f],
+    &[0x1a, 0x02, 0x18, 0x01],
+    &[0x12, 0x02, 0x18, 0x07],
+];
+
 /// protobuf-aware edits: a length varint somewhere replaced by a huge one, or a field key
 /// replaced by one of another wire type.
 fn mutate_proto(rng: &mut Rng, seeds: &[Vec<u8>]) -> Vec<u8> {
     let mut data = mutate(rng, seeds, |d| d.len().min(64));
     if rng.chance(1, 3) && data.len() > 4 {
         let p = rng.below(data.len() - 1);
-        let with: &[u8] = *rng.pick(&[
-            &[0xff, 0xff, 0xff, 0xff, 0x0f][..],
-            &[0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01][..],
-            &[
-                0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x01,
-            ][..],
-            &[0x0b][..],
-            &[0x0d, 0, 0, 0x80, 0x7f][..],
-            &[0x1a, 0x02, 0x18, 0x01][..],
-            &[0x12, 0x02, 0x18, 0x07][..],
-        ]);
+        let with: &[u8] = PROTO_EDITS[rng.below(PROTO_EDITS.len())];
         let end = (p + with.len()).min(data.len());
         data.splice(p..end, with.iter().copied());
     }
