@@ -88,7 +88,14 @@ impl SentencePiece {
         let mut bytes_seen: [Option<u32>; 256] = [None; 256];
         for (i, p) in model.pieces.iter().enumerate() {
             let id = i as u32;
-            let shown = String::from_utf8_lossy(&p.piece);
+            // Escaped: a corrupt file's "piece" may hold newlines, and errors are one line.
+            let shown: String = String::from_utf8_lossy(&p.piece)
+                .chars()
+                .map(|c| match c.is_control() {
+                    true => c.escape_default().to_string(),
+                    false => c.to_string(),
+                })
+                .collect();
             if p.piece.is_empty() {
                 return Err(SpmError::Invalid(format!("piece {i} is empty")));
             }
