@@ -1,0 +1,225 @@
+"""Closed-loop evaluation of `vla serve` on Meta-World through the real openpi client.
+
+For every strategy a `vla serve --model M --strategy S --seed SEED --port 0` is started, an
+unchanged `openpi_client.websocket_client_policy.WebsocketClientPolicy` connects to it, and
+for every task and episode the simulator is run with positions drawn from a held-out seed
+(EVAL_SEED_BASE + episode: training demos use seeds from 0; the same seeds for every
+strategy, so cells are paired). The client renders a frame only when it asks for a new chunk,
+sends {camera frame (uint8 HWC, the engine resizes), state, prompt}, executes the reply's first
+`execution_horizon` actions, and stops at `info["success"]` or --max-steps.
+
+Recorded per episode: success, steps, chunks requested, horizons chosen, client round-trip
+and server inference time (ms), and joint-velocity smoothness of the Sawyer's 7 arm joints
+(velocity v_t = Δq/dt per env step; `vel_mean` = mean ‖v_t‖, `jerk_mean` = mean ‖v_t − v_{t−1}‖/dt,
+lower is smoother).
+
+  python tools/eval/harness.py --model weights/mw-push-v3 --tasks push-v3 --episodes 50 --out results/
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import mwenv  # noqa: E402
+
+EVAL_SEED_BASE = 100_000
+CAMERA = "observation.images.base_0_rgb"
+
+
+def default_strategies(p: int) -> list[str]:
+    es, e = [], 1
+    while e < p:
+        es.append(e)
+        e *= 2
+    es.append(p)
+    return [f"static:{e}" for e in es] + ["random:7", "action-trigger:0.1", "uncertainty:0.05:4", "autohorizon"]
+
+
+class Server:
+    """`vla serve` on a free port; stderr forwarded to a log file."""
+
+    def __init__(self, vla: str, model: str, strategy: str, seed: int, log: Path):
+        cmd = [vla, "serve", "--model", model, "--strategy", strategy, "--seed", str(seed), "--port", "0"]
+        self.log = open(log, "w")
+        self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.PIPE, text=True)
+        self.port = None
+        deadline = time.time() + 120
+        lines = []
+        while time.time() < deadline:
+            line = self.proc.stderr.readline()
+            if not line:
+                if self.proc.poll() is not None:
+                    break
+                continue
+            lines.append(line)
+            self.log.write(line)
+            m = re.search(r"listening on ws://[^\s]*:(\d+)", line)
+            if m:
+                self.port = int(m.group(1))
+                break
+        if self.port is None:
+            self.stop()
+            raise RuntimeError(f"vla serve did not start: {' '.join(cmd)}\n{''.join(lines)}")
+        self._drain = threading.Thread(target=self._pump, daemon=True)
+        self._drain.start()
+
+    def _pump(self):
+        for line in self.proc.stderr:
+            self.log.write(line)
+
+    def stop(self):
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.log.flush()
+
+
+def run_episode(policy, env: mwenv.Env, seed: int, max_steps: int) -> dict:
+    env.env.seed(seed)
+    obs = env.reset()
+    dt = float(env.env.dt)
+    q_prev = env.qpos_arm()
+    v_prev = None
+    vel, jerk = [], []
+    horizons, rtt, infer_ms = [], [], []
+    steps, success = 0, False
+    while steps < max_steps and not success:
+        frame = env.render()
+        request = {CAMERA: frame, "observation.state": mwenv.policy_state(obs), "prompt": env.prompt}
+        t = time.perf_counter()
+        reply = policy.infer(request)
+        rtt.append((time.perf_counter() - t) * 1e3)
+        timing = reply.get("policy_timing") or {}
+        if "infer_ms" in timing:
+            infer_ms.append(float(timing["infer_ms"]))
+        actions = np.asarray(reply["actions"], dtype=np.float64)
+        h = int(reply["execution_horizon"])
+        horizons.append(h)
+        for a in actions[:h]:
+            obs, _r, success, done, _info = env.step(a)
+            steps += 1
+            q = env.qpos_arm()
+            v = (q - q_prev) / dt
+            vel.append(float(np.linalg.norm(v)))
+            if v_prev is not None:
+                jerk.append(float(np.linalg.norm(v - v_prev) / dt))
+            q_prev, v_prev = q, v
+            if success or done or steps >= max_steps:
+                break
+    return {
+        "seed": seed, "success": bool(success), "steps": steps, "chunks": len(horizons), "horizons": horizons,
+        "rtt_ms_mean": float(np.mean(rtt)), "infer_ms_mean": float(np.mean(infer_ms)) if infer_ms else None,
+        "vel_mean": float(np.mean(vel)) if vel else 0.0, "jerk_mean": float(np.mean(jerk)) if jerk else 0.0,
+    }
+
+
+def summarize(episodes: list[dict]) -> dict:
+    s = np.array([e["success"] for e in episodes], dtype=float)
+    n = len(s)
+    hs = [h for e in episodes for h in e["horizons"]]
+    succ_steps = [e["steps"] for e in episodes if e["success"]]
+    return {
+        "episodes": n,
+        "successes": int(s.sum()),
+        "success_rate": float(s.mean()) if n else 0.0,
+        "success_se": float(np.sqrt(s.mean() * (1 - s.mean()) / n)) if n else 0.0,
+        "steps_mean": float(np.mean([e["steps"] for e in episodes])),
+        "steps_to_success_mean": float(np.mean(succ_steps)) if succ_steps else None,
+        "chunks_mean": float(np.mean([e["chunks"] for e in episodes])),
+        "horizon_mean": float(np.mean(hs)) if hs else None,
+        "horizon_median": float(np.median(hs)) if hs else None,
+        "rtt_ms_mean": float(np.mean([e["rtt_ms_mean"] for e in episodes])),
+        "infer_ms_mean": float(np.mean([e["infer_ms_mean"] for e in episodes if e["infer_ms_mean"] is not None]))
+        if any(e["infer_ms_mean"] is not None for e in episodes) else None,
+        "vel_mean": float(np.mean([e["vel_mean"] for e in episodes])),
+        "jerk_mean": float(np.mean([e["jerk_mean"] for e in episodes])),
+    }
+
+
+def run_suite(args) -> dict:
+    from openpi_client import websocket_client_policy
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = json.loads((Path(args.model) / "config.json").read_text())
+    p = int(cfg["chunk_size"])
+    strategies = args.strategies or default_strategies(p)
+    results_path = out / "results.json"
+    results = json.loads(results_path.read_text()) if (args.resume and results_path.exists()) else {}
+    results.setdefault("meta", {})
+    results["meta"].update({
+        "model": str(args.model), "chunk": p, "tasks": args.tasks, "strategies": strategies,
+        "episodes": args.episodes, "eval_seed_base": args.seed_base, "max_steps": args.max_steps,
+        "server_seed": args.server_seed, "vla": args.vla, "render": args.render,
+        "command": " ".join(sys.argv),
+    })
+    cells = results.setdefault("cells", {})
+    envs = {t: mwenv.Env(t, seed=args.seed_base, size=args.render, max_steps=args.max_steps) for t in args.tasks}
+    t_all = time.time()
+    for strat in strategies:
+        todo = [t for t in args.tasks if len(cells.get(f"{t}|{strat}", {}).get("episodes_data", [])) < args.episodes]
+        if not todo:
+            continue
+        server = Server(args.vla, args.model, strat, args.server_seed, out / f"serve_{re.sub('[^A-Za-z0-9.]+', '_', strat)}.log")
+        try:
+            policy = websocket_client_policy.WebsocketClientPolicy(host="127.0.0.1", port=server.port)
+            for task in todo:
+                key = f"{task}|{strat}"
+                cell = cells.setdefault(key, {"task": task, "strategy": strat, "episodes_data": []})
+                t0 = time.time()
+                while len(cell["episodes_data"]) < args.episodes:
+                    ep = len(cell["episodes_data"])
+                    cell["episodes_data"].append(run_episode(policy, envs[task], args.seed_base + ep, args.max_steps))
+                cell["summary"] = summarize(cell["episodes_data"])
+                cell["wall_s"] = round(time.time() - t0, 1)
+                sm = cell["summary"]
+                print(f"{task:24s} {strat:22s} success {sm['successes']}/{sm['episodes']} "
+                      f"horizon {sm['horizon_mean']:.2f} steps {sm['steps_mean']:.1f} chunks {sm['chunks_mean']:.1f} "
+                      f"infer {sm['infer_ms_mean'] or 0:.1f} ms  ({cell['wall_s']:.0f}s)", flush=True)
+                results_path.write_text(json.dumps(results, indent=1) + "\n")
+        finally:
+            server.stop()
+    results["meta"]["wall_s_last_run"] = round(time.time() - t_all, 1)
+    results_path.write_text(json.dumps(results, indent=1) + "\n")
+    for e in envs.values():
+        e.close()
+    return results
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", required=True)
+    ap.add_argument("--tasks", nargs="+", default=["push-v3"])
+    ap.add_argument("--strategies", nargs="*", default=None, help="default: static 1,2,4..p, random, action-trigger, uncertainty, autohorizon")
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--max-steps", type=int, default=200)
+    ap.add_argument("--seed-base", type=int, default=EVAL_SEED_BASE)
+    ap.add_argument("--server-seed", type=int, default=0)
+    ap.add_argument("--render", type=int, default=64, help="camera frame size sent to the server")
+    ap.add_argument("--vla", default=os.environ.get("VLA", "/work/bin/vla"))
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--resume", action="store_true", help="keep the cells already in OUT/results.json")
+    args = ap.parse_args()
+    run_suite(args)
+    import report
+
+    report.write_report(Path(args.out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,254 @@
+"""Train a small π0.5-architecture policy on scripted Meta-World demos with lerobot 0.6.1's
+own training objective (PI05Policy.forward -> PI05Pytorch.forward flow-matching loss), on CPU,
+and save it in the lerobot checkpoint layout that `vla serve` reads:
+
+  OUT/config.json                       lerobot's serialised PI05Config + "architecture"
+  OUT/model.safetensors                 lerobot naming ("model." + PI05Pytorch names), f32
+  OUT/policy_preprocessor.json (+ normalizer safetensors)     real QUANTILES stats of the demos
+  OUT/policy_postprocessor.json (+ unnormalizer safetensors)
+  OUT/tokenizer.json                    the small Gemma-style test tokenizer (one token per digit)
+  OUT/train_recipe.json                 data, seed, steps, wall time, losses
+
+The inputs are built the way the engine builds them at serve time, through lerobot's own
+pieces: state -> NormalizerProcessorStep (loaded back from the saved files) ->
+Pi05PrepareStateTokenizerProcessorStep (256 state bins in the prompt) -> transformers'
+tokenizer on tokenizer.json (as lerobot's TokenizerProcessorStep calls it); frames were resized
+by openpi-client's resize_with_pad at collection time (tools/eval/collect.py); actions are
+normalised by the saved normaliser, so what the model predicts is unnormalised by the saved
+postprocessor (in `vla serve` by the engine).
+
+  OMP_NUM_THREADS=1 nice -n 15 python tools/eval/train.py --data /work/data/push-v3.npz --out weights/mw-push-v3
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "tools/reference"))
+
+from pi05_ref import build_policy, config_to_json, make_pi05_config, save_safetensors_streaming  # noqa: E402
+
+CAMERA = "observation.images.base_0_rgb"
+TOKENIZER = ROOT / "crates/preprocess/tests/fixtures/tokenizer.json"
+
+ARCH = {
+    "vlm": dict(width=128, depth=4, mlp_dim=256, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=576),
+    "expert": dict(width=96, depth=4, mlp_dim=192, num_heads=4, num_kv_heads=1, head_dim=32),
+    "vision": dict(hidden_size=64, intermediate_size=128, num_hidden_layers=2, num_attention_heads=2,
+                   patch_size=14, image_size=56),
+}
+
+
+def load_data(paths):
+    eps, base = [], 0
+    out = {"frames": [], "state": [], "action": [], "episode": [], "prompt": []}
+    for p in paths:
+        d = np.load(p)
+        n = len(d["action"])
+        out["frames"].append(d["frames"])
+        out["state"].append(d["state"].astype(np.float32))
+        out["action"].append(d["action"].astype(np.float32))
+        out["episode"].append(d["episode"] + base)
+        out["prompt"] += [str(d["prompt"])] * n
+        base += int(d["episode"].max()) + 1
+        eps.append({"file": str(p), "task": str(d["task"]), "prompt": str(d["prompt"]),
+                    "episodes": int(d["episode"].max()) + 1, "steps": n})
+    for k in ("frames", "state", "action", "episode"):
+        out[k] = np.concatenate(out[k])
+    return out, eps
+
+
+def stats_of(x):
+    f = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
+    return {"mean": f(x.mean(0)), "std": f(x.std(0)), "min": f(x.min(0)), "max": f(x.max(0)),
+            "q01": f(np.quantile(x, 0.01, axis=0)), "q99": f(np.quantile(x, 0.99, axis=0))}
+
+
+def save_processors(out: Path, state_dim, action_dim, image_size, st):
+    """lerobot's own normaliser pipelines with the demos' stats (same as make_demo.py does)."""
+    from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature
+    from lerobot.processor import (AddBatchDimensionProcessorStep, NormalizerProcessorStep,
+                                   PolicyProcessorPipeline, UnnormalizerProcessorStep)
+
+    features = {
+        "observation.state": PolicyFeature(type=FeatureType.STATE, shape=(state_dim,)),
+        CAMERA: PolicyFeature(type=FeatureType.VISUAL, shape=(3, image_size, image_size)),
+        "action": PolicyFeature(type=FeatureType.ACTION, shape=(action_dim,)),
+    }
+    norm_map = {FeatureType.STATE: NormalizationMode.QUANTILES, FeatureType.ACTION: NormalizationMode.QUANTILES,
+                FeatureType.VISUAL: NormalizationMode.IDENTITY}
+    pre = PolicyProcessorPipeline(
+        steps=[AddBatchDimensionProcessorStep(), NormalizerProcessorStep(features=features, norm_map=norm_map, stats=st)],
+        name="policy_preprocessor")
+    post = PolicyProcessorPipeline(
+        steps=[UnnormalizerProcessorStep(features={"action": features["action"]}, norm_map=norm_map, stats=st)],
+        name="policy_postprocessor")
+    pre.save_pretrained(out)
+    post.save_pretrained(out)
+    pre = PolicyProcessorPipeline.from_pretrained(out, config_filename="policy_preprocessor.json")
+    post = PolicyProcessorPipeline.from_pretrained(out, config_filename="policy_postprocessor.json")
+    return pre.steps[1], post.steps[0]
+
+
+def tokenize_all(norm_states: np.ndarray, prompts: list[str], max_len: int):
+    from lerobot.lerobot_types import TransitionKey
+    from lerobot.policies.pi05.processor_pi05 import Pi05PrepareStateTokenizerProcessorStep
+    from transformers import PreTrainedTokenizerFast
+
+    tok = PreTrainedTokenizerFast(tokenizer_file=str(TOKENIZER), pad_token="<pad>", bos_token="<bos>",
+                                  eos_token="<eos>", unk_token="<unk>")
+    step = Pi05PrepareStateTokenizerProcessorStep()
+    tr = {TransitionKey.OBSERVATION: {"observation.state": torch.from_numpy(norm_states)},
+          TransitionKey.COMPLEMENTARY_DATA: {"task": list(prompts)}}
+    full = step(tr)[TransitionKey.COMPLEMENTARY_DATA]["task"]
+    enc = tok(full, max_length=max_len, truncation=True, padding="max_length", padding_side="right",
+              return_tensors="pt")
+    lengths = enc["attention_mask"].sum(1)
+    longest = int(tok(full, padding=False, truncation=False, return_length=True)["length"].max())
+    return enc["input_ids"], enc["attention_mask"].to(torch.bool), full, longest, lengths
+
+
+def chunk_index(episode: np.ndarray, p: int) -> np.ndarray:
+    """idx[t, j] = t + j, clamped to the episode's last step (lerobot pads a chunk that runs past
+    the episode end with the boundary frame; PI05 trains on those targets too)."""
+    n = len(episode)
+    last = np.zeros(n, dtype=np.int64)
+    for e in np.unique(episode):
+        w = np.nonzero(episode == e)[0]
+        last[w] = w[-1]
+    idx = np.arange(n)[:, None] + np.arange(p)[None, :]
+    return np.minimum(idx, last[:, None])
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", nargs="+", required=True)
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--chunk", type=int, default=16)
+    ap.add_argument("--steps", type=int, default=6000)
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--warmup", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tokens", type=int, default=56, help="tokenizer_max_length")
+    ap.add_argument("--inference-steps", type=int, default=10)
+    ap.add_argument("--arch", default=None, help="JSON merged into the default architecture")
+    ap.add_argument("--max-minutes", type=float, default=1e9, help="stop early (and save) after this wall time")
+    ap.add_argument("--save-every", type=int, default=1000)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    torch.manual_seed(args.seed)
+    np.random.seed(args.seed)
+    t0 = time.time()
+
+    arch = json.loads(json.dumps(ARCH))
+    if args.arch:
+        for part, vals in json.loads(args.arch).items():
+            arch[part].update(vals)
+    data, sources = load_data(args.data)
+    n, state_dim = data["state"].shape
+    action_dim = data["action"].shape[1]
+    image_size = data["frames"].shape[1]
+    assert image_size == arch["vision"]["image_size"], (image_size, arch["vision"]["image_size"])
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+
+    st = {"observation.state": stats_of(data["state"]), "action": stats_of(data["action"])}
+    norm, _unnorm = save_processors(out, state_dim, action_dim, image_size, st)
+    from lerobot.configs import FeatureType
+    nstate = norm._apply_transform(torch.from_numpy(data["state"]), "observation.state", FeatureType.STATE)
+    naction = norm._apply_transform(torch.from_numpy(data["action"]), "action", FeatureType.ACTION)
+    tokens, tmask, full, longest, _ = tokenize_all(nstate.numpy(), data["prompt"], args.tokens)
+    if longest > args.tokens:
+        raise SystemExit(f"prompts need {longest} tokens > --tokens {args.tokens}")
+    print(f"{n} samples, state {state_dim}, action {action_dim}, longest prompt {longest} tokens; e.g. {full[0]!r}",
+          flush=True)
+    cidx = torch.from_numpy(chunk_index(data["episode"], args.chunk))
+    frames = torch.from_numpy(data["frames"]).permute(0, 3, 1, 2).contiguous()  # uint8 N,3,H,W
+
+    config = make_pi05_config(n_cameras=1, image_size=image_size, chunk_size=args.chunk, max_action_dim=32,
+                              max_state_dim=32, num_inference_steps=args.inference_steps,
+                              tokenizer_max_length=args.tokens, state_dim=state_dim, action_dim=action_dim)
+    policy = build_policy(config, arch)
+    policy.train()
+    n_params = sum(p.numel() for p in policy.parameters())
+    print(f"model: {n_params:,} parameters", flush=True)
+    opt = torch.optim.AdamW(policy.parameters(), lr=args.lr, betas=(0.9, 0.95), weight_decay=0.01)
+
+    def lr_at(s):
+        if s < args.warmup:
+            return args.lr * (s + 1) / args.warmup
+        frac = (s - args.warmup) / max(1, args.steps - args.warmup)
+        return args.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, frac))))
+
+    from lerobot.utils.constants import OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
+
+    g = torch.Generator().manual_seed(args.seed)
+    losses, log = [], []
+    step = 0
+
+    def save(tag):
+        cfg_json = config_to_json(config, arch)
+        (out / "config.json").write_text(json.dumps(cfg_json, indent=4) + "\n")
+        from safetensors.torch import _remove_duplicate_names
+
+        sd = policy.state_dict()
+        drop = {x for names in _remove_duplicate_names(sd).values() for x in names}
+        save_safetensors_streaming(out / "model.safetensors", [(k, v) for k, v in sd.items() if k not in drop],
+                                   torch.float32)
+        shutil.copy(TOKENIZER, out / "tokenizer.json")
+        recipe = {
+            "data": sources, "samples": n, "seed": args.seed, "steps_done": step, "steps_planned": args.steps,
+            "batch": args.batch, "lr": args.lr, "warmup": args.warmup, "schedule": "linear warmup, cosine to 5%",
+            "optimizer": "AdamW betas (0.9, 0.95) wd 0.01", "chunk": args.chunk, "tokens": args.tokens,
+            "architecture": arch, "parameters": n_params, "wall_s": round(time.time() - t0, 1),
+            "torch_threads": torch.get_num_threads(), "loss_log": log, "saved_as": tag,
+            "objective": "lerobot 0.6.1 PI05Policy.forward (PI05Pytorch.forward flow-matching MSE, action dims only)",
+            "command": " ".join(sys.argv),
+        }
+        (out / "train_recipe.json").write_text(json.dumps(recipe, indent=1) + "\n")
+
+    while step < args.steps:
+        for grp in opt.param_groups:
+            grp["lr"] = lr_at(step)
+        b = torch.randint(0, n, (args.batch,), generator=g)
+        batch = {
+            CAMERA: frames[b].to(torch.float32) / 255.0,
+            OBS_LANGUAGE_TOKENS: tokens[b],
+            OBS_LANGUAGE_ATTENTION_MASK: tmask[b],
+            "action": naction[cidx[b]],
+        }
+        loss, _ = policy.forward(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
+        opt.step()
+        losses.append(loss.item())
+        step += 1
+        if step % 100 == 0 or step == 1:
+            m = float(np.mean(losses[-100:]))
+            el = time.time() - t0
+            log.append({"step": step, "loss": round(m, 5), "wall_s": round(el, 1)})
+            print(f"step {step} loss {m:.4f} lr {lr_at(step):.2e} {el:.0f}s", flush=True)
+        if step % args.save_every == 0:
+            save(f"step {step}")
+        if (time.time() - t0) / 60 > args.max_minutes:
+            print(f"stopping at step {step}: --max-minutes reached", flush=True)
+            break
+    policy.eval()
+    save(f"final step {step}")
+    print(f"saved {out} after {step} steps, {time.time() - t0:.0f}s", flush=True)
+
+
+if __name__ == "__main__":
+    main()
