@@ -41,9 +41,11 @@ from pi05_ref import build_policy, config_to_json, make_pi05_config, save_safete
 CAMERA = "observation.images.base_0_rgb"
 TOKENIZER = ROOT / "crates/preprocess/tests/fixtures/tokenizer.json"
 
+# 8 heads: lerobot 0.6.1's joint prefix+suffix layer (compute_layer_complete, the training
+# path) reshapes the attention output to 8 * head_dim, i.e. it hard-codes π0.5's 8 heads.
 ARCH = {
-    "vlm": dict(width=128, depth=4, mlp_dim=256, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=576),
-    "expert": dict(width=96, depth=4, mlp_dim=192, num_heads=4, num_kv_heads=1, head_dim=32),
+    "vlm": dict(width=128, depth=4, mlp_dim=256, num_heads=8, num_kv_heads=1, head_dim=16, vocab_size=576),
+    "expert": dict(width=96, depth=4, mlp_dim=192, num_heads=8, num_kv_heads=1, head_dim=16),
     "vision": dict(hidden_size=64, intermediate_size=128, num_hidden_layers=2, num_attention_heads=2,
                    patch_size=14, image_size=56),
 }
@@ -114,7 +116,7 @@ def tokenize_all(norm_states: np.ndarray, prompts: list[str], max_len: int):
     enc = tok(full, max_length=max_len, truncation=True, padding="max_length", padding_side="right",
               return_tensors="pt")
     lengths = enc["attention_mask"].sum(1)
-    longest = int(tok(full, padding=False, truncation=False, return_length=True)["length"].max())
+    longest = max(len(x) for x in tok(full, padding=False, truncation=False)["input_ids"])
     return enc["input_ids"], enc["attention_mask"].to(torch.bool), full, longest, lengths
 
 
@@ -140,7 +142,7 @@ def main():
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--warmup", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--tokens", type=int, default=56, help="tokenizer_max_length")
+    ap.add_argument("--tokens", type=int, default=64, help="tokenizer_max_length")
     ap.add_argument("--inference-steps", type=int, default=10)
     ap.add_argument("--arch", default=None, help="JSON merged into the default architecture")
     ap.add_argument("--max-minutes", type=float, default=1e9, help="stop early (and save) after this wall time")

@@ -1,0 +1,150 @@
+"""Tables and plots from a harness results.json (tools/eval/harness.py writes it).
+
+  python tools/eval/report.py RESULTS_DIR     -> RESULTS_DIR/report.md, static_curve.png, horizons.png
+
+report.md: (1) success per strategy and task (the paper's main / more-baselines tables),
+(2) the static-horizon curve, (3) horizon distributions of the adaptive strategies,
+(4) AutoHorizon vs the static e nearest its mean horizon (paper Tab. "Nearest Static Oracle").
+"""
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _static_e(s):
+    m = re.fullmatch(r"static:(\d+)", s)
+    return int(m.group(1)) if m else None
+
+
+def _pct(sm):
+    return f"{100 * sm['success_rate']:.0f} ± {100 * sm['success_se']:.0f} ({sm['successes']}/{sm['episodes']})"
+
+
+def write_report(out: Path) -> str:
+    res = json.loads((out / "results.json").read_text())
+    meta, cells = res["meta"], res["cells"]
+    tasks = meta["tasks"]
+    strategies = [s for s in meta["strategies"] if any(f"{t}|{s}" in cells for t in tasks)]
+    lines = [f"# Closed-loop results: `{meta['model']}` (chunk p = {meta['chunk']})", "",
+             f"Command: `{meta['command']}`  ", f"Held-out positions: env seeds {meta['eval_seed_base']}+episode; "
+             f"max {meta['max_steps']} steps; server noise seed {meta['server_seed']}.", "",
+             "## Success rate (%, ± binomial standard error, successes/episodes)", "",
+             "| strategy | " + " | ".join(tasks) + " | mean |", "|---|" + "---|" * (len(tasks) + 1)]
+    for s in strategies:
+        row, rates = [], []
+        for t in tasks:
+            c = cells.get(f"{t}|{s}")
+            if c and "summary" in c:
+                row.append(_pct(c["summary"]))
+                rates.append(c["summary"]["success_rate"])
+            else:
+                row.append("–")
+        lines.append(f"| `{s}` | " + " | ".join(row) + f" | {100 * np.mean(rates):.0f} |" if rates else " | – |")
+    lines += ["", "## Per cell", "",
+              "| task | strategy | success | mean e | chunks/ep | steps/ep | steps to success | server infer ms | round trip ms | ‖v‖ mean | jerk mean |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for t in tasks:
+        for s in strategies:
+            c = cells.get(f"{t}|{s}")
+            if not c or "summary" not in c:
+                continue
+            sm = c["summary"]
+            sts = f"{sm['steps_to_success_mean']:.1f}" if sm["steps_to_success_mean"] is not None else "–"
+            lines.append(f"| {t} | `{s}` | {_pct(sm)} | {sm['horizon_mean']:.2f} | {sm['chunks_mean']:.1f} | "
+                         f"{sm['steps_mean']:.1f} | {sts} | {sm['infer_ms_mean'] or 0:.1f} | {sm['rtt_ms_mean']:.1f} | "
+                         f"{sm['vel_mean']:.3f} | {sm['jerk_mean']:.1f} |")
+    # AutoHorizon vs nearest static
+    lines += ["", "## AutoHorizon vs the static e nearest its mean horizon", "",
+              "| task | AutoHorizon mean e (m) | AutoHorizon | nearest static e | static success | best static (e) |",
+              "|---|---|---|---|---|---|"]
+    statics = sorted([(e, s) for s in strategies if (e := _static_e(s)) is not None])
+    for t in tasks:
+        a = cells.get(f"{t}|autohorizon")
+        if not a or "summary" not in a or not statics:
+            continue
+        m = a["summary"]["horizon_mean"]
+        avail = [(e, s) for e, s in statics if f"{t}|{s}" in cells and "summary" in cells[f"{t}|{s}"]]
+        if not avail:
+            continue
+        e_near, s_near = min(avail, key=lambda es: (abs(es[0] - m), es[0]))
+        best = max(avail, key=lambda es: cells[f"{t}|{es[1]}"]["summary"]["success_rate"])
+        lines.append(f"| {t} | {m:.2f} | {_pct(a['summary'])} | {e_near} | {_pct(cells[f'{t}|{s_near}']['summary'])} | "
+                     f"{_pct(cells[f'{t}|{best[1]}']['summary'])} (e={best[0]}) |")
+    lines += ["", "## Horizon distributions (per chunk)", "",
+              "| task | strategy | mean | median | p10 | p90 | min | max |", "|---|---|---|---|---|---|---|---|"]
+    dists = {}
+    for t in tasks:
+        for s in strategies:
+            if _static_e(s) is not None:
+                continue
+            c = cells.get(f"{t}|{s}")
+            if not c:
+                continue
+            hs = np.array([h for e in c["episodes_data"] for h in e["horizons"]])
+            if not len(hs):
+                continue
+            dists[(t, s)] = hs
+            lines.append(f"| {t} | `{s}` | {hs.mean():.2f} | {np.median(hs):.0f} | {np.percentile(hs, 10):.0f} | "
+                         f"{np.percentile(hs, 90):.0f} | {hs.min()} | {hs.max()} |")
+    _plots(out, tasks, statics, cells, dists, meta["chunk"])
+    lines += ["", "![static-horizon curve](static_curve.png)", "", "![horizon distributions](horizons.png)", ""]
+    text = "\n".join(lines)
+    (out / "report.md").write_text(text)
+    print(text)
+    return text
+
+
+def _plots(out, tasks, statics, cells, dists, p):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for i, t in enumerate(tasks):
+        pts = [(e, cells[f"{t}|{s}"]["summary"]) for e, s in statics if f"{t}|{s}" in cells and "summary" in cells[f"{t}|{s}"]]
+        if not pts:
+            continue
+        es = [e for e, _ in pts]
+        r = np.array([100 * sm["success_rate"] for _, sm in pts])
+        se = np.array([100 * sm["success_se"] for _, sm in pts])
+        line = ax.errorbar(es, r, yerr=se, marker="o", capsize=3, label=f"{t} static")
+        a = cells.get(f"{t}|autohorizon")
+        if a and "summary" in a:
+            ax.scatter([a["summary"]["horizon_mean"]], [100 * a["summary"]["success_rate"]], marker="*", s=160,
+                       color=line[0].get_color(), edgecolor="k", zorder=5, label=f"{t} AutoHorizon (at mean e)")
+    ax.set_xscale("log", base=2)
+    ax.set_xticks([e for e, _ in statics])
+    ax.set_xticklabels([str(e) for e, _ in statics])
+    ax.set_xlabel("execution horizon e (static)")
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(-5, 105)
+    ax.set_title(f"Static execution horizon, p = {p}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "static_curve.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(max(4, 1.3 * len(dists) + 2), 4))
+    if dists:
+        labels = [f"{t}\n{s}" for t, s in dists]
+        ax.boxplot(list(dists.values()), showmeans=True)
+        ax.set_xticks(range(1, len(labels) + 1))
+        ax.set_xticklabels(labels, fontsize=7)
+    ax.set_ylabel("execution horizon per chunk")
+    ax.set_ylim(0, p + 1)
+    ax.set_title("Horizon distributions (adaptive strategies)")
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    fig.savefig(out / "horizons.png", dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    write_report(Path(sys.argv[1]))
