@@ -7,7 +7,10 @@
 #   tools/eval/setup.sh                 # prints the venv's python on the last line
 #   EVAL_VENV=/some/dir tools/eval/setup.sh
 #
+#   EVAL_PROFILE=client tools/eval/setup.sh   # harness only (no torch/lerobot): what CI needs
+#
 # Env: EVAL_VENV (default /work/venv/eval), PYTHON (default pyenv's 3.12.1),
+#      EVAL_PROFILE (full: + lerobot[pi]==0.6.1 for collect/train; client: metaworld + openpi-client),
 #      EVAL_APT=0 to skip the Debian Mesa packages (root + apt needed otherwise).
 # Heavy steps run under `nice -n 15` (the machine is shared).
 set -euo pipefail
@@ -30,8 +33,13 @@ if [[ ! -x "$VENV/bin/python" ]]; then
     mkdir -p "$(dirname "$VENV")"
     "$PY" -m venv "$VENV"
 fi
+PROFILE="${EVAL_PROFILE:-full}"
 pip=("$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade-strategy only-if-needed)
-if ! "$VENV/bin/python" - <<'PYEOF' 2>/dev/null
+if [[ "$PROFILE" == client ]]; then
+    if ! "$VENV/bin/python" -c 'import importlib.metadata as m, sys, metaworld, mujoco, packaging; sys.exit(m.version("metaworld") != "3.1.1")' 2>/dev/null; then
+        nice -n 15 "${pip[@]}" "metaworld==3.1.1" packaging matplotlib >&2
+    fi
+elif ! "$VENV/bin/python" - <<'PYEOF' 2>/dev/null
 import importlib.metadata as m, sys
 ok = m.version("lerobot") == "0.6.1" and m.version("metaworld") == "3.1.1"
 import lerobot.policies.pi05.modeling_pi05, metaworld, mujoco, packaging, transformers  # noqa
@@ -49,6 +57,7 @@ if ! "$VENV/bin/python" -c 'import openpi_client.websocket_client_policy, openpi
     nice -n 15 "${pip[@]}" msgpack websockets dm-tree typing_extensions pillow matplotlib >&2
 fi
 MUJOCO_GL="${MUJOCO_GL:-egl}" "$VENV/bin/python" -c '
-import lerobot, torch, metaworld, mujoco, openpi_client.websocket_client_policy, numpy
-print("lerobot", lerobot.__version__, "torch", torch.__version__, "mujoco", mujoco.__version__, "numpy", numpy.__version__)' >&2
+import importlib.metadata as m, metaworld, mujoco, openpi_client.websocket_client_policy, numpy
+v = lambda p: m.version(p) if any(d.metadata["Name"] == p for d in m.distributions()) else "-"
+print("metaworld", v("metaworld"), "mujoco", mujoco.__version__, "numpy", numpy.__version__, "openpi-client", v("openpi-client"), "lerobot", v("lerobot"), "torch", v("torch"))' >&2
 echo "$VENV/bin/python"
