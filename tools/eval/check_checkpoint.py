@@ -61,7 +61,7 @@ def main():
                               "--strategy", "static:1", "--json"], check=True, capture_output=True, text=True).stdout
         eng = np.asarray(json.loads(out)["actions"], dtype=np.float32)
         ns = norm._apply_transform(torch.from_numpy(state[None]), "observation.state", FeatureType.STATE).numpy()
-        tokens, mask, full, _, _ = train.tokenize_all(ns, [prompt], L)
+        tokens, mask, full, _, _ = train.tokenize_all(ns, [prompt], L, Path(a.model) / "tokenizer.json")
         img = torch.from_numpy(frame).permute(2, 0, 1)[None].float() / 255.0 * 2 - 1
         with torch.no_grad():
             act = model.sample_actions([img], [torch.ones(1, dtype=torch.bool)], tokens, mask,

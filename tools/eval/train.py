@@ -102,12 +102,12 @@ def save_processors(out: Path, state_dim, action_dim, image_size, st):
     return pre.steps[1], post.steps[0]
 
 
-def tokenize_all(norm_states: np.ndarray, prompts: list[str], max_len: int):
+def tokenize_all(norm_states: np.ndarray, prompts: list[str], max_len: int, tokenizer=None):
     from lerobot.lerobot_types import TransitionKey
     from lerobot.policies.pi05.processor_pi05 import Pi05PrepareStateTokenizerProcessorStep
     from transformers import PreTrainedTokenizerFast
 
-    tok = PreTrainedTokenizerFast(tokenizer_file=str(TOKENIZER), pad_token="<pad>", bos_token="<bos>",
+    tok = PreTrainedTokenizerFast(tokenizer_file=str(tokenizer or TOKENIZER), pad_token="<pad>", bos_token="<bos>",
                                   eos_token="<eos>", unk_token="<unk>")
     step = Pi05PrepareStateTokenizerProcessorStep()
     tr = {TransitionKey.OBSERVATION: {"observation.state": torch.from_numpy(norm_states)},
@@ -142,6 +142,7 @@ def main():
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--warmup", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tokenizer", type=Path, default=TOKENIZER, help="tokenizer.json (copied into the checkpoint)")
     ap.add_argument("--tokens", type=int, default=64, help="tokenizer_max_length")
     ap.add_argument("--inference-steps", type=int, default=10)
     ap.add_argument("--arch", default=None, help="JSON merged into the default architecture")
@@ -157,6 +158,11 @@ def main():
     if args.arch:
         for part, vals in json.loads(args.arch).items():
             arch[part].update(vals)
+    from tokenizers import Tokenizer
+
+    vocab = Tokenizer.from_file(str(args.tokenizer)).get_vocab_size()
+    if vocab > arch["vlm"]["vocab_size"]:
+        raise SystemExit(f"tokenizer has {vocab} tokens > vocab_size {arch['vlm']['vocab_size']}")
     data, sources = load_data(args.data)
     n, state_dim = data["state"].shape
     action_dim = data["action"].shape[1]
@@ -170,7 +176,7 @@ def main():
     from lerobot.configs import FeatureType
     nstate = norm._apply_transform(torch.from_numpy(data["state"]), "observation.state", FeatureType.STATE)
     naction = norm._apply_transform(torch.from_numpy(data["action"]), "action", FeatureType.ACTION)
-    tokens, tmask, full, longest, _ = tokenize_all(nstate.numpy(), data["prompt"], args.tokens)
+    tokens, tmask, full, longest, _ = tokenize_all(nstate.numpy(), data["prompt"], args.tokens, args.tokenizer)
     if longest > args.tokens:
         raise SystemExit(f"prompts need {longest} tokens > --tokens {args.tokens}")
     print(f"{n} samples, state {state_dim}, action {action_dim}, longest prompt {longest} tokens; e.g. {full[0]!r}",
@@ -208,11 +214,11 @@ def main():
         drop = {x for names in _remove_duplicate_names(sd).values() for x in names}
         save_safetensors_streaming(out / "model.safetensors", [(k, v) for k, v in sd.items() if k not in drop],
                                    torch.float32)
-        shutil.copy(TOKENIZER, out / "tokenizer.json")
+        shutil.copy(args.tokenizer, out / "tokenizer.json")
         recipe = {
             "data": sources, "samples": n, "seed": args.seed, "steps_done": step, "steps_planned": args.steps,
             "batch": args.batch, "lr": args.lr, "warmup": args.warmup, "schedule": "linear warmup, cosine to 5%",
-            "optimizer": "AdamW betas (0.9, 0.95) wd 0.01", "chunk": args.chunk, "tokens": args.tokens,
+            "optimizer": "AdamW betas (0.9, 0.95) wd 0.01", "chunk": args.chunk, "tokens": args.tokens, "tokenizer": str(args.tokenizer),
             "architecture": arch, "parameters": n_params, "wall_s": round(time.time() - t0, 1),
             "torch_threads": torch.get_num_threads(), "loss_log": log, "saved_as": tag,
             "objective": "lerobot 0.6.1 PI05Policy.forward (PI05Pytorch.forward flow-matching MSE, action dims only)",
