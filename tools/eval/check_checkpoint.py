@@ -52,7 +52,10 @@ def main():
     worst, err_exp = 0.0, []
     tmp = Path(tempfile.mkdtemp())
     for k, i in enumerate(idx):
-        frame, state, prompt = d["frames"][i], d["state"][i].astype(np.float32), str(d["prompt"])
+        frame, prompt = d["frames"][i], str(d["prompt"])
+        state = d["state"][i].astype(np.float32)
+        if cfg["input_features"]["observation.state"]["shape"][0] == len(train.mwenv.FEATURE_NAMES):
+            state = train.mwenv.state_features(state)
         noise = np.random.default_rng(k).standard_normal((p, dmax)).astype(np.float32)
         np.save(tmp / "noise.npy", noise)
         Image.fromarray(frame).save(tmp / "frame.png")

@@ -48,7 +48,7 @@ def collect(task, episodes, out, render, image_size, noise_std, noise_frac, tail
             a = np.clip(pol.get_action(obs), -1, 1).astype(np.float32)
             img = env.render()
             ep_f.append(image_tools.resize_with_pad(img[None], image_size, image_size)[0])
-            ep_s.append(mwenv.policy_state(obs))
+            ep_s.append(mwenv.raw_state(obs))
             ep_a.append(a)
             ex = a + rng.normal(0, noise_std, size=a.shape).astype(np.float32) if noisy else a
             obs, _r, success, done, _ = env.step(ex)

@@ -35,6 +35,7 @@ import mwenv  # noqa: E402
 
 EVAL_SEED_BASE = 100_000
 CAMERA = "observation.images.base_0_rgb"
+STATE_FEATURES = [True]  # False for checkpoints trained with --raw-state (set from the model's config)
 
 
 def default_strategies(p: int) -> list[str]:
@@ -100,7 +101,7 @@ def run_episode(policy, env: mwenv.Env, seed: int, max_steps: int) -> dict:
     steps, success = 0, False
     while steps < max_steps and not success:
         frame = env.render()
-        request = {CAMERA: frame, "observation.state": mwenv.policy_state(obs), "prompt": env.prompt}
+        request = {CAMERA: frame, "observation.state": mwenv.policy_state(obs, STATE_FEATURES[0]), "prompt": env.prompt}
         t = time.perf_counter()
         reply = policy.infer(request)
         rtt.append((time.perf_counter() - t) * 1e3)
@@ -158,6 +159,7 @@ def run_suite(args) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     cfg = json.loads((Path(args.model) / "config.json").read_text())
     p = int(cfg["chunk_size"])
+    STATE_FEATURES[0] = cfg["input_features"]["observation.state"]["shape"][0] == len(mwenv.FEATURE_NAMES)
     strategies = args.strategies or default_strategies(p)
     results_path = out / "results.json"
     results = json.loads(results_path.read_text()) if (args.resume and results_path.exists()) else {}

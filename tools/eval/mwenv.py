@@ -10,8 +10,12 @@ cheap, positions randomised per reset from a seed, the policy's state vector.
 * Success is `info["success"]` (Meta-World never sets `terminated`).
 * The corner cameras render upside down: frames are flipped back (np.flipud).
 
-State given to the policy (10 dims, Meta-World's observation layout): hand xyz (0:3),
-gripper opening (3), first object xyz (4:7), goal xyz (36:39).
+Raw state (10 dims, Meta-World's observation layout, what collect.py stores): hand xyz (0:3),
+gripper opening (3), first object xyz (4:7), goal xyz (36:39). The policy's state is
+`state_features(raw)` (13 dims): hand xyz, gripper, object − hand, goal − object,
+goal − hand. Relative coordinates because π0.5 reads the state as 256-bin text tokens: a tiny
+model trained for half an hour on CPU did not learn to subtract two absolute positions read
+from tokens (push success 20–30 % at every e with absolute positions).
 """
 from __future__ import annotations
 
@@ -37,8 +41,24 @@ DEFAULT_CAMERA = "corner2"
 FLIPPED_CAMERAS = {"corner", "corner2", "corner3", "corner4"}
 
 
-def policy_state(obs: np.ndarray) -> np.ndarray:
+FEATURE_NAMES = ["hand_x", "hand_y", "hand_z", "gripper", "obj-hand_x", "obj-hand_y", "obj-hand_z",
+                 "goal-obj_x", "goal-obj_y", "goal-obj_z", "goal-hand_x", "goal-hand_y", "goal-hand_z"]
+
+
+def raw_state(obs: np.ndarray) -> np.ndarray:
     return np.asarray(obs, dtype=np.float64)[STATE_INDEX].astype(np.float32)
+
+
+def state_features(raw: np.ndarray) -> np.ndarray:
+    """(..., 10) raw states -> (..., 13) policy states (see module doc)."""
+    raw = np.asarray(raw, dtype=np.float32)
+    hand, grip, obj, goal = raw[..., 0:3], raw[..., 3:4], raw[..., 4:7], raw[..., 7:10]
+    return np.concatenate([hand, grip, obj - hand, goal - obj, goal - hand], axis=-1).astype(np.float32)
+
+
+def policy_state(obs: np.ndarray, features: bool = True) -> np.ndarray:
+    raw = raw_state(obs)
+    return state_features(raw) if features else raw
 
 
 class Env:

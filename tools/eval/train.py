@@ -36,9 +36,12 @@ import torch
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tools/reference"))
 
+sys.path.insert(0, str(ROOT / "tools/eval"))
+import mwenv  # noqa: E402
 from pi05_ref import build_policy, config_to_json, make_pi05_config, save_safetensors_streaming  # noqa: E402
 
 CAMERA = "observation.images.base_0_rgb"
+STATE_FEATURES = True  # set from --raw-state
 TOKENIZER = ROOT / "crates/preprocess/tests/fixtures/tokenizer.json"
 
 # 8 heads: lerobot 0.6.1's joint prefix+suffix layer (compute_layer_complete, the training
@@ -58,7 +61,8 @@ def load_data(paths):
         d = np.load(p)
         n = len(d["action"])
         out["frames"].append(d["frames"])
-        out["state"].append(d["state"].astype(np.float32))
+        st = d["state"].astype(np.float32)
+        out["state"].append(mwenv.state_features(st) if STATE_FEATURES else st)
         out["action"].append(d["action"].astype(np.float32))
         out["episode"].append(d["episode"] + base)
         out["prompt"] += [str(d["prompt"])] * n
@@ -120,6 +124,29 @@ def tokenize_all(norm_states: np.ndarray, prompts: list[str], max_len: int, toke
     return enc["input_ids"], enc["attention_mask"].to(torch.bool), full, longest, lengths
 
 
+def ordinal_init_(policy, tokenizer_path, seed, amplitude=0.05):
+    """Initialise the embeddings of the state-bin tokens "▁0".."▁255" (when the tokenizer has
+    them as single tokens) with sin/cos features of the bin, so that neighbouring bins start
+    close and low frequencies give the value almost linearly. Only the initial value changes;
+    the rows train like every other parameter."""
+    from tokenizers import Tokenizer
+
+    tok = Tokenizer.from_file(str(tokenizer_path))
+    ids = [tok.token_to_id(f"▁{n}") for n in range(256)]
+    if any(i is None for i in ids):
+        raise SystemExit("--ordinal-init needs a tokenizer with one token per state bin")
+    emb = policy.model.paligemma_with_expert.paligemma.model.language_model.embed_tokens.weight
+    width = emb.shape[1]
+    k = width // 2
+    freqs = np.geomspace(0.25, 32.0, k)  # cycles over the 256 bins
+    n = np.arange(256)[:, None] / 256.0
+    feat = np.concatenate([np.sin(2 * np.pi * freqs * n), np.cos(2 * np.pi * freqs * n)], axis=1)[:, :width]
+    g = np.random.default_rng(seed)
+    feat = amplitude * feat + 0.1 * amplitude * g.standard_normal(feat.shape)
+    with torch.no_grad():
+        emb[torch.tensor(ids)] = torch.from_numpy(feat).to(emb.dtype)
+
+
 def chunk_index(episode: np.ndarray, p: int) -> np.ndarray:
     """idx[t, j] = t + j, clamped to the episode's last step (lerobot pads a chunk that runs past
     the episode end with the boundary frame; PI05 trains on those targets too)."""
@@ -143,12 +170,16 @@ def main():
     ap.add_argument("--warmup", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tokenizer", type=Path, default=TOKENIZER, help="tokenizer.json (copied into the checkpoint)")
+    ap.add_argument("--raw-state", action="store_true", help="absolute 10-d state instead of mwenv.state_features")
+    ap.add_argument("--ordinal-init", action="store_true", help="sin/cos init of the state-bin token embeddings")
     ap.add_argument("--tokens", type=int, default=64, help="tokenizer_max_length")
     ap.add_argument("--inference-steps", type=int, default=10)
     ap.add_argument("--arch", default=None, help="JSON merged into the default architecture")
     ap.add_argument("--max-minutes", type=float, default=1e9, help="stop early (and save) after this wall time")
     ap.add_argument("--save-every", type=int, default=1000)
     args = ap.parse_args()
+    global STATE_FEATURES
+    STATE_FEATURES = not args.raw_state
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
@@ -188,6 +219,8 @@ def main():
                               max_state_dim=32, num_inference_steps=args.inference_steps,
                               tokenizer_max_length=args.tokens, state_dim=state_dim, action_dim=action_dim)
     policy = build_policy(config, arch)
+    if args.ordinal_init:
+        ordinal_init_(policy, args.tokenizer, args.seed)
     policy.train()
     n_params = sum(p.numel() for p in policy.parameters())
     print(f"model: {n_params:,} parameters", flush=True)
@@ -218,7 +251,8 @@ def main():
         recipe = {
             "data": sources, "samples": n, "seed": args.seed, "steps_done": step, "steps_planned": args.steps,
             "batch": args.batch, "lr": args.lr, "warmup": args.warmup, "schedule": "linear warmup, cosine to 5%",
-            "optimizer": "AdamW betas (0.9, 0.95) wd 0.01", "chunk": args.chunk, "tokens": args.tokens, "tokenizer": str(args.tokenizer),
+            "optimizer": "AdamW betas (0.9, 0.95) wd 0.01", "chunk": args.chunk, "tokens": args.tokens, "tokenizer": str(args.tokenizer), "ordinal_init": args.ordinal_init,
+            "state": "raw 10-d" if args.raw_state else "mwenv.state_features (13-d, relative)",
             "architecture": arch, "parameters": n_params, "wall_s": round(time.time() - t0, 1),
             "torch_threads": torch.get_num_threads(), "loss_log": log, "saved_as": tag,
             "objective": "lerobot 0.6.1 PI05Policy.forward (PI05Pytorch.forward flow-matching MSE, action dims only)",
