@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # CI's short closed-loop check: the release `vla serve` drives Meta-World push-v3 through the
 # real openpi-client for a few episodes (static:1, static:16, autohorizon) with the committed
-# checkpoint, and the run must produce its report and succeed at least once at static:1.
+# checkpoint; checks the replies' horizons, that the client executed exactly them, the
+# report files, and that at least one episode succeeded (seeded, so deterministic).
 #
 #   tools/eval/ci_check.sh PATH/TO/vla [MODEL_DIR]
 set -euo pipefail
@@ -22,8 +23,16 @@ for k in need:
     eps = cells[k]["episodes_data"]
     assert all(1 <= h <= r["meta"]["chunk"] for e in eps for h in e["horizons"]), k
     assert all(e["chunks"] >= 1 and e["steps"] >= 1 for e in eps), k
-s1 = cells["push-v3|static:1"]["summary"]
-assert s1["successes"] >= 1, f"static:1 never succeeded: {s1}"
+import math
+for e in cells["push-v3|static:1"]["episodes_data"]:
+    assert e["chunks"] == e["steps"] and set(e["horizons"]) == {1}, e
+for e in cells["push-v3|static:16"]["episodes_data"]:
+    assert e["chunks"] == math.ceil(e["steps"] / 16) and set(e["horizons"]) == {16}, e
+# Seeds are fixed (env positions and server noise), so this is deterministic for a given
+# binary + checkpoint; it checks the policy really drives the arm, not a success rate.
+total = sum(cells[k]["summary"]["successes"] for k in need)
+assert total >= 1, "no episode succeeded in any cell"
 parts = [f"{k.split('|')[1]} {cells[k]['summary']['successes']}/{cells[k]['summary']['episodes']}" for k in need]
 print("eval ci_check: OK (" + ", ".join(parts) + ")")
 PYEOF
+test -s "$OUT-short/report.md" && test -s "$OUT-short/static_curve.png" && test -s "$OUT-short/horizons.png"

@@ -170,6 +170,7 @@ def main():
     ap.add_argument("--warmup", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tokenizer", type=Path, default=TOKENIZER, help="tokenizer.json (copied into the checkpoint)")
+    ap.add_argument("--init-from", type=Path, default=None, help="continue from this checkpoint's weights")
     ap.add_argument("--raw-state", action="store_true", help="absolute 10-d state instead of mwenv.state_features")
     ap.add_argument("--ordinal-init", action="store_true", help="sin/cos init of the state-bin token embeddings")
     ap.add_argument("--tokens", type=int, default=64, help="tokenizer_max_length")
@@ -219,7 +220,17 @@ def main():
                               max_state_dim=32, num_inference_steps=args.inference_steps,
                               tokenizer_max_length=args.tokens, state_dim=state_dim, action_dim=action_dim)
     policy = build_policy(config, arch)
-    if args.ordinal_init:
+    if args.init_from:
+        from safetensors.torch import load_file
+
+        sd = load_file(str(Path(args.init_from) / "model.safetensors"))
+        missing, unexpected = policy.load_state_dict(sd, strict=False)
+        missing = [k for k in missing if k not in sd]
+        tied = {"model.paligemma_with_expert.paligemma.lm_head.weight"}
+        if unexpected or set(missing) - tied:
+            raise SystemExit(f"--init-from mismatch: missing {missing[:5]} unexpected {unexpected[:5]}")
+        print(f"initialised from {args.init_from}", flush=True)
+    elif args.ordinal_init:
         ordinal_init_(policy, args.tokenizer, args.seed)
     policy.train()
     n_params = sum(p.numel() for p in policy.parameters())
@@ -251,7 +262,7 @@ def main():
         recipe = {
             "data": sources, "samples": n, "seed": args.seed, "steps_done": step, "steps_planned": args.steps,
             "batch": args.batch, "lr": args.lr, "warmup": args.warmup, "schedule": "linear warmup, cosine to 5%",
-            "optimizer": "AdamW betas (0.9, 0.95) wd 0.01", "chunk": args.chunk, "tokens": args.tokens, "tokenizer": str(args.tokenizer), "ordinal_init": args.ordinal_init,
+            "optimizer": "AdamW betas (0.9, 0.95) wd 0.01", "chunk": args.chunk, "tokens": args.tokens, "tokenizer": str(args.tokenizer), "ordinal_init": args.ordinal_init, "init_from": str(args.init_from) if args.init_from else None,
             "state": "raw 10-d" if args.raw_state else "mwenv.state_features (13-d, relative)",
             "architecture": arch, "parameters": n_params, "wall_s": round(time.time() - t0, 1),
             "torch_threads": torch.get_num_threads(), "loss_log": log, "saved_as": tag,
