@@ -44,7 +44,7 @@ def default_strategies(p: int) -> list[str]:
         es.append(e)
         e *= 2
     es.append(p)
-    return [f"static:{e}" for e in es] + ["random:7", "action-trigger:0.1", "uncertainty:0.05:4", "autohorizon"]
+    return [f"static:{e}" for e in es] + ["random:7", "action-trigger:0.1", "uncertainty:0.02:4", "autohorizon"]
 
 
 class Server:

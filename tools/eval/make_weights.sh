@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Rebuild the committed Meta-World checkpoints from scratch (demos + training), on CPU.
 #
-#   tools/eval/make_weights.sh push        # weights/mw-push-v3  (~5 min demos + ~25 min training on 1 thread)
+#   tools/eval/make_weights.sh push        # weights/mw-push-v3  (~5 min demos + ~32 min training on 1 thread)
 #   tools/eval/make_weights.sh mt3         # weights/mw-mt3 (push-v3, reach-v3, drawer-open-v3 in one model)
 #
 # Env: DATA (default /work/data), EVAL_VENV. Deterministic up to torch's CPU kernels:
@@ -21,7 +21,12 @@ demos() { [[ -f "$DATA/$1.npz" ]] || run tools/eval/collect.py --task "$1" --epi
 case "${1:-push}" in
     push)
         demos push-v3 200
-        run tools/eval/train.py --data "$DATA/push-v3.npz" --out weights/mw-push-v3 --steps 4500 --max-minutes 30 "${TRAIN[@]}"
+        # stage 1 (4500 steps from the ordinal init), stage 2 (3000 more at lr 4e-4, seed 1)
+        stage1="$(mktemp -d)"
+        run tools/eval/train.py --data "$DATA/push-v3.npz" --out "$stage1" --steps 4500 --max-minutes 30 "${TRAIN[@]}"
+        run tools/eval/train.py --data "$DATA/push-v3.npz" --out weights/mw-push-v3 --init-from "$stage1" \
+            --steps 3000 --warmup 100 --max-minutes 18 "${TRAIN[@]}" --lr 4e-4 --seed 1
+        cp "$stage1/train_recipe.json" weights/mw-push-v3/train_recipe_stage1.json
         ;;
     mt3)
         demos push-v3 200; demos reach-v3 120; demos drawer-open-v3 120
