@@ -7,7 +7,7 @@
 #   tools/eval/run_suite.sh --short               # CI-sized: 3 episodes, 3 strategies, 1 task
 #   VLA=target/release/vla OUT=/tmp/res tools/eval/run_suite.sh --episodes 10 --tasks push-v3
 #
-# Env: VLA (default /work/bin/vla, else target/release/vla), OUT (default results/eval),
+# Env: VLA (default /work/bin/vla, else target/release/vla), OUT (default target/eval, git-ignored),
 #      MODEL (default weights/mw-push-v3), EVAL_VENV, EVAL_PROFILE (default client: the suite
 #      needs no torch). Extra arguments go to harness.py (--tasks, --strategies, --episodes,
 #      --max-steps, --resume, ...). Runs under nice -n 15 with one BLAS/OpenMP thread.
@@ -21,7 +21,7 @@ if [[ -z "$VLA" ]]; then
 fi
 [[ -x "$VLA" ]] || { echo "run_suite: no vla binary at $VLA (cargo build --release -p vla-cli, or VLA=...)" >&2; exit 1; }
 MODEL="${MODEL:-weights/mw-push-v3}"
-OUT="${OUT:-results/eval}"
+OUT="${OUT:-target/eval}"
 args=()
 if [[ "${1:-}" == --short ]]; then
     shift
