@@ -10,7 +10,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::json_actions;
+use common::{json_actions, max_diff};
 
 /// Measured max |bf16 − f32| on this fixture: 4.2e-3 (max |action| 4.6; vdpbf16ps kernel —
 /// the fixture is too small for AMX tiles);
@@ -59,15 +59,6 @@ fn actions(precision: &str) -> Vec<f32> {
         ],
         &[],
     )
-}
-
-fn max_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    assert!(!a.is_empty());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0f32, f32::max)
 }
 
 #[test]

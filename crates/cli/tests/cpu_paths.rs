@@ -7,7 +7,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::json_actions;
+use common::{json_actions, max_diff};
 
 const LEVELS: [&str; 4] = ["scalar", "avx512", "avx512bf16", "amx"];
 /// The parity tests' tolerance on actions.
@@ -46,14 +46,6 @@ fn reference_actions(fixture: &Path) -> Vec<f32> {
         .chunks_exact(4)
         .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
         .collect()
-}
-
-fn max_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
 }
 
 #[test]

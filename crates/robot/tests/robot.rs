@@ -109,14 +109,7 @@ fn checkpoint_without_tokenizer_says_where_to_get_one() {
             std::fs::copy(&path, tmp.path().join(path.file_name().unwrap())).unwrap();
         }
     }
-    let error = RobotPolicy::load(tmp.path(), None, Precision::F32, &Device::Cpu)
-        .err()
-        .unwrap()
-        .to_string();
-    assert!(
-        error.contains("has no tokenizer.json: pass --tokenizer PATH"),
-        "{error}"
-    );
+    assert_says_no_tokenizer(tmp.path());
     // Pointing at a tokenizer elsewhere works.
     let tokenizer = demo().join("tokenizer.json");
     assert!(RobotPolicy::load(tmp.path(), Some(&tokenizer), Precision::F32, &Device::Cpu).is_ok());
@@ -129,7 +122,11 @@ fn a_missing_tokenizer_is_reported_before_the_weights_load() {
     let tmp = tempfile::tempdir().unwrap();
     std::fs::copy(demo().join("config.json"), tmp.path().join("config.json")).unwrap();
     std::fs::write(tmp.path().join("model.safetensors"), b"not weights").unwrap();
-    let error = RobotPolicy::load(tmp.path(), None, Precision::F32, &Device::Cpu)
+    assert_says_no_tokenizer(tmp.path());
+}
+
+fn assert_says_no_tokenizer(dir: &std::path::Path) {
+    let error = RobotPolicy::load(dir, None, Precision::F32, &Device::Cpu)
         .err()
         .unwrap()
         .to_string();

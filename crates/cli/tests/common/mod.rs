@@ -45,3 +45,13 @@ pub fn json_actions(json: &serde_json::Value) -> Vec<Vec<f64>> {
         })
         .collect()
 }
+
+/// The largest |a − b| over two equally long, non-empty action lists.
+pub fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    assert!(!a.is_empty());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max)
+}
