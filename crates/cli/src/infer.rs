@@ -54,9 +54,12 @@ pub struct InferArgs {
     /// Noise as .npy, (chunk, max_action_dim) or (samples, chunk, max_action_dim).
     #[arg(long, value_name = "FILE.npy")]
     noise: Option<PathBuf>,
-    /// tokenizer.json to use instead of the checkpoint's.
+    /// Tokenizer to use instead of the checkpoint's: a tokenizer.json or a SentencePiece .model.
     #[arg(long)]
     tokenizer: Option<PathBuf>,
+    /// openpi checkpoints with stats for several robots: the `assets/NAME/norm_stats.json` to use.
+    #[arg(long, value_name = "NAME")]
+    asset_id: Option<String>,
     /// f32 (parity with the reference) or bf16.
     #[arg(long, default_value = "f32")]
     precision: Precision,
@@ -288,7 +291,13 @@ fn infer_observation(
     let state = args.state.as_deref().map(parse_state).transpose()?;
     let device = Device::Cpu;
     let started = Instant::now();
-    let mut policy = RobotPolicy::load(dir, args.tokenizer.as_deref(), args.precision, &device)?;
+    let mut policy = RobotPolicy::load_for_asset(
+        dir,
+        args.tokenizer.as_deref(),
+        args.asset_id.as_deref(),
+        args.precision,
+        &device,
+    )?;
     let load_ms = started.elapsed().as_secs_f64() * 1e3;
     policy.intervention = args.intervention;
     policy.extra_capture = capture;

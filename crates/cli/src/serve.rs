@@ -28,9 +28,12 @@ pub struct ServeArgs {
     /// autohorizon | static:E | random[:SEED] | action-trigger:T | uncertainty:T[:K]
     #[arg(long, default_value = "autohorizon")]
     strategy: Strategy,
-    /// tokenizer.json to use instead of the checkpoint's.
+    /// Tokenizer to use instead of the checkpoint's: a tokenizer.json or a SentencePiece .model.
     #[arg(long)]
     tokenizer: Option<PathBuf>,
+    /// openpi checkpoints with stats for several robots: the `assets/NAME/norm_stats.json` to use.
+    #[arg(long, value_name = "NAME")]
+    asset_id: Option<String>,
     /// f32 (parity with the reference) or bf16.
     #[arg(long, default_value = "f32")]
     precision: Precision,
@@ -45,9 +48,10 @@ pub struct ServeArgs {
 pub fn run(args: ServeArgs) -> Result<()> {
     let dir = model_source::resolve(&args.model)?;
     let started = Instant::now();
-    let mut policy = RobotPolicy::load(
+    let mut policy = RobotPolicy::load_for_asset(
         &dir,
         args.tokenizer.as_deref(),
+        args.asset_id.as_deref(),
         args.precision,
         &Device::Cpu,
     )

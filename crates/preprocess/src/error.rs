@@ -53,6 +53,16 @@ pub enum PreprocessError {
     #[error("tokenizer failed to encode the prompt: {0}")]
     Encode(String),
 
+    #[error("{dir}: openpi norm stats for several robots ({candidates}): pass --asset-id NAME to pick one")]
+    AmbiguousAsset { dir: PathBuf, candidates: String },
+
+    #[error("{dir}: no assets/{asset}/norm_stats.json (this checkpoint has: {candidates})")]
+    UnknownAsset {
+        dir: PathBuf,
+        asset: String,
+        candidates: String,
+    },
+
     #[error("bad stats file {file}: key `{key}`: {reason}")]
     BadStats {
         file: PathBuf,

@@ -145,3 +145,37 @@ fn bad_stats_files_name_file_and_key() {
     let e = Normalizer::load(&d).unwrap_err();
     assert!(e.to_string().contains("norm_map.STATE"), "{e}");
 }
+
+/// openpi keeps one `assets/<robot>/norm_stats.json` per robot: one is taken, several need
+/// `--asset-id` (the error lists them), and a named one that is not there says what is.
+#[test]
+fn openpi_assets_are_picked_by_name_or_listed() {
+    let stats = std::fs::read(fix("ckpt_openpi").join("norm_stats.json")).unwrap();
+    let d = tmpdir("assets");
+    let add = |robot: &str| {
+        let dir = d.join("assets").join(robot);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("norm_stats.json"), &stats).unwrap();
+    };
+    add("droid");
+    let (one, _) = Normalizer::load(&d).unwrap();
+    assert!(
+        one.state_dim().is_some(),
+        "the single asset's stats are used"
+    );
+    add("aloha");
+    let e = Normalizer::load(&d).unwrap_err().to_string();
+    assert!(
+        e.contains("several robots (aloha, droid)") && e.contains("--asset-id"),
+        "{e}"
+    );
+    let (picked, _) = Normalizer::load_for_asset(&d, Some("droid")).unwrap();
+    assert_eq!(picked, one);
+    let e = Normalizer::load_for_asset(&d, Some("libero"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("no assets/libero/norm_stats.json") && e.contains("aloha, droid"),
+        "{e}"
+    );
+}

@@ -72,6 +72,18 @@ impl RobotPolicy {
         precision: Precision,
         device: &Device,
     ) -> Result<Self> {
+        Self::load_for_asset(dir, tokenizer, None, precision, device)
+    }
+
+    /// [`RobotPolicy::load`] with openpi's normalisation stats of robot `asset_id`
+    /// (`assets/<asset_id>/norm_stats.json`), for checkpoints that hold several.
+    pub fn load_for_asset(
+        dir: &Path,
+        tokenizer: Option<&Path>,
+        asset_id: Option<&str>,
+        precision: Precision,
+        device: &Device,
+    ) -> Result<Self> {
         let tokenizer_path: PathBuf = match tokenizer {
             Some(path) => path.to_path_buf(),
             None => TOKENIZER_FILES
@@ -90,7 +102,8 @@ impl RobotPolicy {
         let tokenizer = PromptTokenizer::from_file(&tokenizer_path, config.tokenizer_max_length)
             .map_err(preprocess_error)?;
         let model = Pi05::load(dir, precision, device)?;
-        let (normalizer, warnings) = Normalizer::load(dir).map_err(preprocess_error)?;
+        let (normalizer, warnings) =
+            Normalizer::load_for_asset(dir, asset_id).map_err(preprocess_error)?;
         let cfg = model.config();
         let action_dim = cfg
             .action_dim

@@ -45,12 +45,21 @@ impl Normalizer {
     /// Find and load stats in `checkpoint_dir` (lerobot processors first, then openpi).
     /// Warnings (e.g. "no stats, identity") are for the caller to print.
     pub fn load(checkpoint_dir: impl AsRef<Path>) -> Result<(Self, Vec<Warning>)> {
+        Self::load_for_asset(checkpoint_dir, None)
+    }
+
+    /// [`Normalizer::load`], picking openpi's `assets/<asset_id>/norm_stats.json` where the
+    /// checkpoint holds stats for several robots (a base checkpoint holds nine).
+    pub fn load_for_asset(
+        checkpoint_dir: impl AsRef<Path>,
+        asset_id: Option<&str>,
+    ) -> Result<(Self, Vec<Warning>)> {
         let dir = checkpoint_dir.as_ref();
         let pre = dir.join("policy_preprocessor.json");
-        if pre.is_file() {
+        if pre.is_file() && asset_id.is_none() {
             return Self::load_lerobot(dir);
         }
-        if let Some(p) = openpi::find_stats(dir) {
+        if let Some(p) = openpi::find_stats(dir, asset_id)? {
             // π0.5 (openpi's pi05 model type) uses quantile normalisation.
             return Ok((Self::load_openpi(&p, NormMode::Quantiles)?, Vec::new()));
         }

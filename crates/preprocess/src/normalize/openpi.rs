@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use super::stats::{bad, read_json, FeatureStats, Flavor, NormMode};
-use crate::error::Result;
+use crate::error::{PreprocessError, Result};
 
 #[derive(Deserialize)]
 struct NormStatsFile {
@@ -76,18 +76,39 @@ pub(super) fn load(
     Ok((feature("state")?, feature("actions")?))
 }
 
-pub(super) fn find_stats(dir: &Path) -> Option<PathBuf> {
+/// `norm_stats.json` in the checkpoint, else openpi's `assets/<asset_id>/norm_stats.json`:
+/// the one asset there is, or the one `asset_id` names; several and none named is an error
+/// that lists them (taking one silently would normalise for another robot).
+pub(super) fn find_stats(dir: &Path, asset_id: Option<&str>) -> Result<Option<PathBuf>> {
     let direct = dir.join("norm_stats.json");
-    if direct.is_file() {
-        return Some(direct);
+    if direct.is_file() && asset_id.is_none() {
+        return Ok(Some(direct));
     }
-    // openpi checkpoints keep it under assets/<asset_id>/norm_stats.json.
-    let mut found: Vec<PathBuf> = std::fs::read_dir(dir.join("assets"))
-        .ok()?
+    let mut assets: Vec<String> = std::fs::read_dir(dir.join("assets"))
+        .into_iter()
+        .flatten()
         .filter_map(|e| e.ok())
-        .map(|e| e.path().join("norm_stats.json"))
-        .filter(|p| p.is_file())
+        .filter(|e| e.path().join("norm_stats.json").is_file())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
         .collect();
-    found.sort();
-    found.into_iter().next()
+    assets.sort();
+    let path_of = |asset: &str| dir.join("assets").join(asset).join("norm_stats.json");
+    match (asset_id, assets.as_slice()) {
+        (Some(asset), _) if assets.iter().any(|a| a == asset) => Ok(Some(path_of(asset))),
+        (Some(asset), _) => Err(PreprocessError::UnknownAsset {
+            dir: dir.to_path_buf(),
+            asset: asset.to_string(),
+            candidates: if assets.is_empty() {
+                "no assets/*/norm_stats.json".into()
+            } else {
+                assets.join(", ")
+            },
+        }),
+        (None, []) => Ok(None),
+        (None, [one]) => Ok(Some(path_of(one))),
+        (None, _) => Err(PreprocessError::AmbiguousAsset {
+            dir: dir.to_path_buf(),
+            candidates: assets.join(", "),
+        }),
+    }
 }
