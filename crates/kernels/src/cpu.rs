@@ -31,6 +31,11 @@ impl CpuLevel {
 
 /// The cap `VLA_CPU` sets (`Err` with the bad value if it names no level); no cap when unset.
 pub fn cpu_cap() -> Result<CpuLevel, String> {
+    cap_setting().clone()
+}
+
+/// `VLA_CPU` (and `VLA_NO_AMX`), read once.
+fn cap_setting() -> &'static Result<CpuLevel, String> {
     static CAP: OnceLock<Result<CpuLevel, String>> = OnceLock::new();
     CAP.get_or_init(|| {
         let no_amx = std::env::var_os("VLA_NO_AMX").is_some();
@@ -52,43 +57,50 @@ pub fn cpu_cap() -> Result<CpuLevel, String> {
             level
         })
     })
-    .clone()
 }
 
-/// Whether kernels up to `level` may run: an unreadable `VLA_CPU` caps nothing (the `vla`
-/// binary refuses it at start-up).
-fn allowed(level: CpuLevel) -> bool {
-    cpu_cap().unwrap_or(CpuLevel::Amx) >= level
+/// The highest level kernels may use: an unreadable `VLA_CPU` caps nothing (the `vla` binary
+/// refuses it at start-up).
+fn cap() -> CpuLevel {
+    *cap_setting().as_ref().unwrap_or(&CpuLevel::Amx)
+}
+
+/// The highest vector level (scalar, AVX-512F with BW and VL, AVX512-BF16) this CPU offers
+/// within the cap, found once: the kernels ask on every call.
+fn vector_level() -> CpuLevel {
+    static LEVEL: OnceLock<CpuLevel> = OnceLock::new();
+    *LEVEL.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        if cap() >= CpuLevel::Avx512
+            && std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+        {
+            let bf16 = std::arch::is_x86_feature_detected!("avx512bf16");
+            return if cap() >= CpuLevel::Avx512Bf16 && bf16 {
+                CpuLevel::Avx512Bf16
+            } else {
+                CpuLevel::Avx512
+            };
+        }
+        CpuLevel::Scalar
+    })
 }
 
 /// AVX-512F (with BW and VL, which the bf16 widening and rounding use) on this CPU, allowed.
 pub(crate) fn avx512() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    if allowed(CpuLevel::Avx512)
-        && std::arch::is_x86_feature_detected!("avx512f")
-        && std::arch::is_x86_feature_detected!("avx512bw")
-        && std::arch::is_x86_feature_detected!("avx512vl")
-    {
-        return true;
-    }
-    false
+    vector_level() >= CpuLevel::Avx512
 }
 
+/// AVX512-BF16 `vdpbf16ps` on this CPU, allowed.
 pub(crate) fn avx512_bf16() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    if allowed(CpuLevel::Avx512Bf16)
-        && avx512()
-        && std::arch::is_x86_feature_detected!("avx512bf16")
-    {
-        return true;
-    }
-    false
+    vector_level() >= CpuLevel::Avx512Bf16
 }
 
 /// AMX bf16 tiles, lent to this process by the OS, allowed by the cap.
 pub(crate) fn amx() -> bool {
     #[cfg(target_arch = "x86_64")]
-    return allowed(CpuLevel::Amx) && amx_tiles::available();
+    return cap() >= CpuLevel::Amx && amx_tiles::available();
     #[cfg(not(target_arch = "x86_64"))]
     return false;
 }

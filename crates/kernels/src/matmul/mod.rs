@@ -26,7 +26,7 @@
 use half::bf16;
 
 use crate::bf16::to_bf16;
-use crate::cpu::amx as amx_available;
+use crate::cpu;
 use crate::dispatch::Backend;
 use crate::output::Output;
 use contract::{add_bias, check};
@@ -204,7 +204,7 @@ impl std::fmt::Debug for AmxWeights {
 impl AmxWeights {
     /// `w` (n × k) repacked, or `None` where the machine has no AMX (nothing to gain).
     pub fn new(w: &[bf16], n: usize, k: usize) -> Option<Self> {
-        if !amx_available() {
+        if !cpu::amx() {
             return None;
         }
         #[cfg(target_arch = "x86_64")]

@@ -60,7 +60,7 @@ pub(super) fn load_feature(
     };
     let config = step
         .config
-        .clone()
+        .as_ref()
         .ok_or_else(|| bad(config_path, "config", "missing in normaliser step"))?;
     let config: NormalizerConfig = serde_path_to_error::deserialize(config).map_err(|e| {
         let key = format!("steps[{index}].config.{}", e.path());
