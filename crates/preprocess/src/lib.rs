@@ -21,5 +21,5 @@ pub use image::{
     resize_with_pad_with, to_model_image, ImagePreprocessor, ModelImage, PilVersion, RgbImage,
 };
 pub use normalize::{NormMode, Normalizer};
-pub use prompt::{discretize_state, format_prompt, PromptTokenizer, Tokenized};
+pub use prompt::{discretize_state, format_prompt, PromptFormat, PromptTokenizer, Tokenized};
 pub use sentencepiece::{SentencePiece, SpmError};

@@ -9,8 +9,12 @@
 //! SentencePiece `.model` (what openpi ships) goes through openpi
 //! `PaligemmaTokenizer.tokenize` instead: `encode(prompt, add_bos=True)`, cut
 //! to `max_len` or right-padded with id 0. For PaliGemma both give the same.
+//!
+//! Producers differ in how the prompt is written and their files do not say
+//! which ([`PromptFormat`]); the default is the newest producers'.
 
 use std::path::Path;
+use std::str::FromStr;
 
 use tokenizers::{PaddingDirection, PaddingParams, PaddingStrategy, Tokenizer, TruncationParams};
 
@@ -46,17 +50,58 @@ fn check_state(state: &[f32]) -> Result<()> {
     Ok(())
 }
 
-/// `f"Task: {cleaned_text}, State: {state_str};\nAction: "` with
-/// `cleaned_text = task.strip().replace("_", " ").replace("\n", " ")`
-/// (no lowercasing; strip happens before the replacements).
-pub fn format_prompt(task: &str, normalized_state: &[f32]) -> Result<String> {
-    check_state(normalized_state)?;
+/// How a producer writes the task and the state into the prompt. Nothing in a checkpoint's
+/// files tells these apart, so the user chooses; the default follows the newest producers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PromptFormat {
+    /// `Task: …, State: <bins>;\nAction: ` with the state as the robot has it: lerobot ≥ 0.5
+    /// and openpi with `discrete_state_input=True` (its π0.5 default).
+    #[default]
+    Pi05,
+    /// The same text with the state zero-padded to `max_state_dim` before binning, as
+    /// lerobot ≤ 0.4.4 wrote it (its fine-tunes were trained on that prompt).
+    Pi05PaddedState,
+    /// openpi with `discrete_state_input=False` (its `pi05_libero`): BOS, the cleaned task,
+    /// then `"\n"` tokenized on its own; the state is not in the prompt.
+    TaskOnly,
+}
+
+impl PromptFormat {
+    pub const NAMES: &'static str = "pi05, pi05-padded-state, task-only";
+}
+
+impl FromStr for PromptFormat {
+    type Err = String;
+
+    fn from_str(name: &str) -> std::result::Result<Self, String> {
+        match name {
+            "pi05" => Ok(Self::Pi05),
+            "pi05-padded-state" => Ok(Self::Pi05PaddedState),
+            "task-only" => Ok(Self::TaskOnly),
+            other => Err(format!(
+                "unknown prompt format `{other}` (known: {}; pi05-padded-state for lerobot <= 0.4.4 fine-tunes, task-only for openpi's pi05_libero)",
+                Self::NAMES
+            )),
+        }
+    }
+}
+
+/// `task.strip().replace("_", " ").replace("\n", " ")`, as both producers clean it (no
+/// lowercasing; strip happens before the replacements).
+fn clean_task(task: &str) -> Result<String> {
     let cleaned = task.trim_matches(py_isspace).replace(['_', '\n'], " ");
     if cleaned.is_empty() {
         // The reference would happily send "Task: , State: …"; for a policy
         // that is never what the operator meant, so refuse it.
         return Err(PreprocessError::EmptyPrompt);
     }
+    Ok(cleaned)
+}
+
+/// `f"Task: {cleaned_text}, State: {state_str};\nAction: "` (see [`clean_task`]).
+pub fn format_prompt(task: &str, normalized_state: &[f32]) -> Result<String> {
+    check_state(normalized_state)?;
+    let cleaned = clean_task(task)?;
     let bins: Vec<String> = discretize_state(normalized_state)
         .iter()
         .map(|b| b.to_string())
@@ -98,6 +143,9 @@ enum Backend {
 pub struct PromptTokenizer {
     backend: Backend,
     max_len: usize,
+    format: PromptFormat,
+    /// The length [`PromptFormat::Pi05PaddedState`] pads the state to.
+    max_state_dim: usize,
 }
 
 /// A HF `tokenizer.json` is JSON, so its first non-blank byte is `{`; a
@@ -146,6 +194,8 @@ impl PromptTokenizer {
             return Ok(Self {
                 backend: Backend::Spm(Box::new(sp), bos),
                 max_len,
+                format: PromptFormat::default(),
+                max_state_dim: 0,
             });
         }
         // tokenizers 0.23 panics (`expect("Helper")` in its decoder deserializer) on a JSON
@@ -174,17 +224,75 @@ impl PromptTokenizer {
         Ok(Self {
             backend: Backend::Hf(Box::new(tokenizer)),
             max_len,
+            format: PromptFormat::default(),
+            max_state_dim: 0,
         })
+    }
+
+    /// Writes prompts in `format`; `max_state_dim` is the checkpoint's (the length
+    /// [`PromptFormat::Pi05PaddedState`] pads the state to).
+    pub fn with_format(mut self, format: PromptFormat, max_state_dim: usize) -> Self {
+        self.format = format;
+        self.max_state_dim = max_state_dim;
+        self
+    }
+
+    pub fn format(&self) -> PromptFormat {
+        self.format
     }
 
     pub fn max_len(&self) -> usize {
         self.max_len
     }
 
-    /// Build the π0.5 prompt from `task` and the *normalised* state, then tokenize.
+    /// Build the prompt from `task` and the *normalised* state in this tokenizer's
+    /// [`PromptFormat`], then tokenize.
     pub fn encode(&self, task: &str, normalized_state: &[f32]) -> Result<Tokenized> {
-        let prompt = format_prompt(task, normalized_state)?;
-        self.encode_raw(&prompt)
+        match self.format {
+            PromptFormat::Pi05 => self.encode_raw(&format_prompt(task, normalized_state)?),
+            PromptFormat::Pi05PaddedState => {
+                let mut padded = normalized_state.to_vec();
+                if padded.len() < self.max_state_dim {
+                    padded.resize(self.max_state_dim, 0.0);
+                }
+                self.encode_raw(&format_prompt(task, &padded)?)
+            }
+            PromptFormat::TaskOnly => {
+                check_state(normalized_state)?;
+                self.encode_task_only(&clean_task(task)?)
+            }
+        }
+    }
+
+    /// openpi's `encode(cleaned, add_bos=True) + encode("\n")`, then cut or padded to `max_len`.
+    fn encode_task_only(&self, cleaned: &str) -> Result<Tokenized> {
+        let (mut tokens, newline): (Vec<i64>, Vec<i64>) = match &self.backend {
+            Backend::Spm(sp, bos) => (
+                std::iter::once(*bos)
+                    .chain(sp.encode(cleaned))
+                    .map(i64::from)
+                    .collect(),
+                sp.encode("\n").into_iter().map(i64::from).collect(),
+            ),
+            Backend::Hf(tokenizer) => {
+                // The tokenizer pads every encoding to max_len; keep only the real tokens.
+                let real = |text: &str, special: bool| -> Result<Vec<i64>> {
+                    let enc = tokenizer
+                        .encode(text, special)
+                        .map_err(|e| PreprocessError::Encode(e.to_string()))?;
+                    Ok(enc
+                        .get_ids()
+                        .iter()
+                        .zip(enc.get_attention_mask())
+                        .filter(|(_, &m)| m != 0)
+                        .map(|(&id, _)| i64::from(id))
+                        .collect())
+                };
+                (real(cleaned, true)?, real("\n", false)?)
+            }
+        };
+        tokens.extend(newline);
+        Ok(self.fit(tokens))
     }
 
     /// Tokenize an already formatted prompt (BOS added, padded/truncated).
@@ -206,10 +314,15 @@ impl PromptTokenizer {
     /// openpi: BOS + ids; longer is cut to `max_len`, shorter is padded with
     /// 0 (openpi appends `False`, i.e. 0, whatever the pad piece is).
     fn spm_encode(&self, sp: &SentencePiece, bos: u32, prompt: &str) -> Tokenized {
-        let mut tokens: Vec<i64> = std::iter::once(bos)
+        let tokens: Vec<i64> = std::iter::once(bos)
             .chain(sp.encode(prompt))
             .map(i64::from)
             .collect();
+        self.fit(tokens)
+    }
+
+    /// Cut to `max_len`, or right-pad with id 0 and a false mask.
+    fn fit(&self, mut tokens: Vec<i64>) -> Tokenized {
         let truncated = tokens.len() > self.max_len;
         tokens.truncate(self.max_len);
         let mut mask = vec![true; tokens.len()];

@@ -193,3 +193,56 @@ fn pillow12_pass_order_is_available() {
         );
     }
 }
+
+/// openpi's own `PaligemmaTokenizer.tokenize` (with and without the state) on the
+/// PaliGemma-like SentencePiece model, and lerobot 0.4.4's padded-state prompt through
+/// transformers (tools/preprocess/make_prompt_format_fixtures.py).
+#[test]
+fn prompt_formats_match_their_producers() {
+    let cases = json("prompt_formats.json");
+    let mut seen = std::collections::BTreeSet::new();
+    for c in cases.as_array().unwrap() {
+        let max_len = c["max_len"].as_u64().unwrap() as usize;
+        let format: PromptFormat = c["format"].as_str().unwrap().parse().unwrap();
+        let (file, max_state_dim) = match c["producer"].as_str().unwrap() {
+            "openpi" => (fix("spm/bpe_paligemma.model"), 32),
+            "lerobot-0.4" => (
+                fix("tokenizer.json"),
+                c["max_state_dim"].as_u64().unwrap() as usize,
+            ),
+            other => panic!("unknown producer {other}"),
+        };
+        let tok = PromptTokenizer::from_file(&file, max_len)
+            .unwrap()
+            .with_format(format, max_state_dim);
+        let task = c["task"].as_str().unwrap();
+        let got = tok.encode(task, &f32s(&c["state"])).unwrap();
+        let want: Vec<i64> = c["tokens"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_i64().unwrap())
+            .collect();
+        let mask: Vec<bool> = c["mask"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_bool().unwrap())
+            .collect();
+        assert_eq!(got.tokens, want, "{format:?} {task:?}");
+        assert_eq!(got.mask, mask, "{format:?} {task:?}");
+        seen.insert(format!("{format:?}"));
+    }
+    assert_eq!(seen.len(), 3, "every format is covered: {seen:?}");
+}
+
+#[test]
+fn prompt_format_names_parse_and_unknown_ones_say_what_exists() {
+    assert_eq!("task-only".parse(), Ok(PromptFormat::TaskOnly));
+    assert_eq!("pi05".parse(), Ok(PromptFormat::Pi05));
+    let e = "lerobot".parse::<PromptFormat>().unwrap_err();
+    assert!(
+        e.contains("pi05-padded-state") && e.contains("task-only"),
+        "{e}"
+    );
+}
