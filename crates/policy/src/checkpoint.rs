@@ -274,6 +274,11 @@ fn weight_files(dir: &Path) -> Result<(PathBuf, Vec<PathBuf>), CheckpointError> 
     }
     let index = dir.join("model.safetensors.index.json");
     if !index.is_file() {
+        if dir.join("adapter_config.json").is_file() {
+            return Err(CheckpointError::PeftAdapter {
+                dir: dir.to_path_buf(),
+            });
+        }
         return Err(CheckpointError::NoWeights {
             dir: dir.to_path_buf(),
         });

@@ -6,6 +6,12 @@
 //!   "expert": {width, depth, mlp_dim, num_heads, num_kv_heads, head_dim},
 //!   "vision": {hidden_size, intermediate_size, num_hidden_layers, num_attention_heads,
 //!              patch_size, image_size}}`.
+//! A block given there makes its variant name irrelevant (it is not looked up).
+//!
+//! Two producers write this file ([`Producer`]): lerobot serialises its whole `PI05Config`
+//! (with `"type": "pi05"`); openpi's `examples/convert_jax_model_to_pytorch.py` writes only
+//! `{action_dim, action_horizon, paligemma_variant, action_expert_variant, precision}`, and
+//! its model then has openpi's three camera slots ([`OPENPI_CAMERAS`]).
 
 use std::path::Path;
 
@@ -18,6 +24,21 @@ use crate::error::CheckpointError;
 
 /// PaliGemma's vocabulary (lerobot hard-codes it).
 pub const PALIGEMMA_VOCAB_SIZE: usize = 257_152;
+
+/// openpi's image slots (`openpi.models.model.IMAGE_KEYS`), in the order its model embeds them.
+pub const OPENPI_CAMERAS: [&str; 3] = ["base_0_rgb", "left_wrist_0_rgb", "right_wrist_0_rgb"];
+
+/// Who wrote the checkpoint: it decides what the config's silence means and how frames are
+/// resized.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Producer {
+    /// lerobot's `PI05Policy.save_pretrained` (any version): frames resized inside the model
+    /// (`resize_with_pad_torch`, float bilinear without antialias).
+    Lerobot,
+    /// openpi's PyTorch conversion: frames resized as openpi_client does (PIL bilinear,
+    /// uint8), before the server sees them.
+    Openpi,
+}
 
 /// One camera input named in `input_features`, in the order the checkpoint lists them.
 #[derive(Debug, Clone, PartialEq)]
@@ -57,6 +78,10 @@ pub struct ModelConfig {
     pub state_dim: Option<usize>,
     /// `output_features["action"].shape[0]`: the robot's action dimension.
     pub action_dim: Option<usize>,
+    pub producer: Producer,
+    /// lerobot ≥ 0.5.1 `use_relative_actions`: the model predicts actions relative to the
+    /// state (the processor files say on which joints).
+    pub relative_actions: bool,
 }
 
 #[derive(Deserialize)]
@@ -77,6 +102,11 @@ struct RawConfig {
     input_features: Option<IndexMap<String, Feature>>,
     output_features: Option<IndexMap<String, Feature>>,
     architecture: Option<Architecture>,
+    /// openpi's name for `chunk_size`.
+    action_horizon: Option<usize>,
+    /// openpi's name for `max_action_dim` (the model's padded width, 32).
+    action_dim: Option<usize>,
+    use_relative_actions: Option<bool>,
 }
 
 /// One entry of `input_features` / `output_features` (lerobot's `PolicyFeature`).
@@ -89,7 +119,7 @@ struct Feature {
 }
 
 /// The `"architecture"` object: the backbone's own config types, so the schema is theirs.
-#[derive(Deserialize)]
+#[derive(Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 struct Architecture {
     vlm: Option<VlmArchitecture>,
@@ -124,28 +154,43 @@ impl TryFrom<serde_json::Map<String, Value>> for VlmArchitecture {
     }
 }
 
+/// openpi's `gemma.get_config` sizes. The `_lora` variants are the same model with adapters,
+/// which openpi's converter merges into the saved weights.
 fn gemma_variant(
     path: &Path,
     field: &'static str,
     name: &str,
 ) -> Result<GemmaConfig, CheckpointError> {
     match name {
-        "gemma_2b" => Ok(GemmaConfig::gemma_2b()),
-        "gemma_300m" => Ok(GemmaConfig::gemma_300m()),
+        "gemma_2b" | "gemma_2b_lora" => Ok(GemmaConfig::gemma_2b()),
+        "gemma_300m" | "gemma_300m_lora" => Ok(GemmaConfig::gemma_300m()),
         _ => Err(CheckpointError::UnknownVariant {
             path: path.to_path_buf(),
             field,
             variant: name.to_string(),
-            known: "gemma_2b, gemma_300m",
+            known: "gemma_2b, gemma_300m, gemma_2b_lora, gemma_300m_lora, or an \"architecture\" object giving the sizes",
         }),
     }
 }
 
 impl ModelConfig {
     pub fn from_file(path: &Path) -> Result<Self, CheckpointError> {
-        let text = std::fs::read_to_string(path).map_err(|source| CheckpointError::Io {
-            path: path.to_path_buf(),
-            source,
+        let text = std::fs::read_to_string(path).map_err(|source| {
+            let dir = path.parent().unwrap_or(Path::new("."));
+            if source.kind() != std::io::ErrorKind::NotFound {
+                CheckpointError::Io {
+                    path: path.to_path_buf(),
+                    source,
+                }
+            } else if dir.join("adapter_config.json").is_file() {
+                CheckpointError::PeftAdapter {
+                    dir: dir.to_path_buf(),
+                }
+            } else {
+                CheckpointError::NoConfig {
+                    path: path.to_path_buf(),
+                }
+            }
         })?;
         Self::from_json(&text, path)
     }
@@ -173,18 +218,36 @@ impl ModelConfig {
                 )));
             }
         }
-        let mut vlm = gemma_variant(
-            path,
-            "paligemma_variant",
-            raw.paligemma_variant.as_deref().unwrap_or("gemma_2b"),
-        )?;
-        let mut expert = gemma_variant(
-            path,
-            "action_expert_variant",
-            raw.action_expert_variant.as_deref().unwrap_or("gemma_300m"),
-        )?;
-        let mut vocab_size = PALIGEMMA_VOCAB_SIZE;
-        let mut vision = SiglipConfig::so400m_patch14_224();
+        // lerobot always writes its `type`; openpi's converter writes `action_horizon` instead.
+        let producer = if raw.kind.is_none() && raw.action_horizon.is_some() {
+            Producer::Openpi
+        } else {
+            Producer::Lerobot
+        };
+        let arch = raw.architecture.unwrap_or_default();
+        let (vlm, vocab_size) = match arch.vlm {
+            Some(given) => (
+                given.decoder,
+                given.vocab_size.unwrap_or(PALIGEMMA_VOCAB_SIZE),
+            ),
+            None => (
+                gemma_variant(
+                    path,
+                    "paligemma_variant",
+                    raw.paligemma_variant.as_deref().unwrap_or("gemma_2b"),
+                )?,
+                PALIGEMMA_VOCAB_SIZE,
+            ),
+        };
+        let expert = match arch.expert {
+            Some(given) => given,
+            None => gemma_variant(
+                path,
+                "action_expert_variant",
+                raw.action_expert_variant.as_deref().unwrap_or("gemma_300m"),
+            )?,
+        };
+        let mut vision = arch.vision.unwrap_or_else(SiglipConfig::so400m_patch14_224);
         if let Some(resolution) = &raw.image_resolution {
             match resolution.as_slice() {
                 [h, w] if h == w => vision.image_size = *h,
@@ -195,15 +258,7 @@ impl ModelConfig {
                 }
             }
         }
-        if let Some(arch) = raw.architecture {
-            if let Some(arch_vlm) = arch.vlm {
-                vlm = arch_vlm.decoder;
-                vocab_size = arch_vlm.vocab_size.unwrap_or(vocab_size);
-            }
-            expert = arch.expert.unwrap_or(expert);
-            vision = arch.vision.unwrap_or(vision);
-        }
-        let cameras = raw
+        let mut cameras: Vec<CameraFeature> = raw
             .input_features
             .iter()
             .flatten()
@@ -213,6 +268,16 @@ impl ModelConfig {
                 shape: f.shape.clone(),
             })
             .collect();
+        if cameras.is_empty() && producer == Producer::Openpi {
+            let s = vision.image_size;
+            cameras = OPENPI_CAMERAS
+                .iter()
+                .map(|name| CameraFeature {
+                    name: name.to_string(),
+                    shape: vec![3, s, s],
+                })
+                .collect();
+        }
         let first_dim = |features: &Option<IndexMap<String, Feature>>, name: &str| {
             features
                 .as_ref()
@@ -227,8 +292,8 @@ impl ModelConfig {
             vlm,
             vocab_size,
             expert,
-            chunk_size: raw.chunk_size.unwrap_or(50),
-            max_action_dim: raw.max_action_dim.unwrap_or(32),
+            chunk_size: raw.chunk_size.or(raw.action_horizon).unwrap_or(50),
+            max_action_dim: raw.max_action_dim.or(raw.action_dim).unwrap_or(32),
             max_state_dim: raw.max_state_dim.unwrap_or(32),
             num_inference_steps: raw.num_inference_steps.unwrap_or(10),
             tokenizer_max_length: raw.tokenizer_max_length.unwrap_or(200),
@@ -237,6 +302,8 @@ impl ModelConfig {
             cameras,
             state_dim,
             action_dim,
+            producer,
+            relative_actions: raw.use_relative_actions.unwrap_or(false),
         };
         cfg.validate().map_err(bad)?;
         Ok(cfg)
@@ -337,5 +404,51 @@ mod tests {
         assert_eq!(cfg.vlm.rms_norm_eps, GemmaConfig::gemma_2b().rms_norm_eps);
         assert_eq!(cfg.expert.mlp_dim, 128);
         assert_eq!(cfg.vision, SiglipConfig::so400m_patch14_224());
+    }
+
+    /// What openpi's examples/convert_jax_model_to_pytorch.py writes for pi05_libero.
+    #[test]
+    fn openpi_conversion_config_means_openpi_defaults() {
+        let json = r#"{"action_dim": 32, "action_horizon": 10, "paligemma_variant": "gemma_2b_lora", "action_expert_variant": "gemma_300m", "precision": "bfloat16"}"#;
+        let cfg = ModelConfig::from_json(json, Path::new("config.json")).unwrap();
+        assert_eq!(cfg.producer, Producer::Openpi);
+        assert_eq!((cfg.chunk_size, cfg.max_action_dim), (10, 32));
+        assert_eq!(cfg.vlm, GemmaConfig::gemma_2b());
+        let names: Vec<&str> = cfg.cameras.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(names, OPENPI_CAMERAS);
+        assert!(cfg.cameras.iter().all(|c| c.shape == [3, 224, 224]));
+        // lerobot's own serialisation keeps its chunk size and has no default cameras.
+        let lerobot = r#"{"type": "pi05", "chunk_size": 50, "action_horizon": 10}"#;
+        let cfg = ModelConfig::from_json(lerobot, Path::new("config.json")).unwrap();
+        assert_eq!((cfg.producer, cfg.chunk_size), (Producer::Lerobot, 50));
+        assert!(cfg.cameras.is_empty());
+    }
+
+    #[test]
+    fn architecture_blocks_make_variant_names_irrelevant() {
+        let json = format!(
+            r#"{{"paligemma_variant": "tiny_vlm", "action_expert_variant": "tiny_expert", "architecture": {{"vlm": {{{VLM}}}, "expert": {{{VLM}}}}}}}"#
+        );
+        let cfg = ModelConfig::from_json(&json, Path::new("config.json")).unwrap();
+        assert_eq!((cfg.vlm.width, cfg.expert.width), (64, 64));
+        // Without the block the name still has to be one openpi knows.
+        let e = error_of(r#"{"paligemma_variant": "tiny_vlm"}"#);
+        assert!(e.contains("tiny_vlm") && e.contains("gemma_2b_lora"), "{e}");
+    }
+
+    #[test]
+    fn missing_config_says_what_to_write_and_peft_adapters_say_merge() {
+        let dir = std::env::temp_dir().join(format!("vla-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let e = ModelConfig::from_file(&dir.join("config.json"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("action_horizon") && e.contains("train_pytorch"), "{e}");
+        std::fs::write(dir.join("adapter_config.json"), "{}").unwrap();
+        let e = ModelConfig::from_file(&dir.join("config.json"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("PEFT adapter") && e.contains("merge_and_unload"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

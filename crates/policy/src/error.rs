@@ -11,6 +11,8 @@ pub enum CheckpointError {
     },
     #[error("{path}: not a valid safetensors file ({reason})")]
     NotSafetensors { path: PathBuf, reason: String },
+    #[error("{path} not found: write openpi's five fields there, e.g. {{\"action_dim\": 32, \"action_horizon\": 50, \"paligemma_variant\": \"gemma_2b\", \"action_expert_variant\": \"gemma_300m\", \"precision\": \"float32\"}} with your training config's action_horizon (openpi's scripts/train_pytorch.py saves none; its converter writes this), or point --model at a lerobot or converted checkpoint")]
+    NoConfig { path: PathBuf },
     #[error("{path}: invalid config: {reason}")]
     BadConfig { path: PathBuf, reason: String },
     #[error("{path}: unknown {field} `{variant}` (known: {known})")]
@@ -22,6 +24,8 @@ pub enum CheckpointError {
     },
     #[error("{dir}: no model.safetensors or model.safetensors.index.json")]
     NoWeights { dir: PathBuf },
+    #[error("{dir}: holds a PEFT adapter only (adapter_config.json, no model weights): merge it into its base model first (peft: `PeftModel.from_pretrained(base, dir).merge_and_unload()`, then save_pretrained) and point --model at the merged checkpoint")]
+    PeftAdapter { dir: PathBuf },
     #[error("{path}: no π0.5 tensors (expected names starting with `model.paligemma_with_expert.` or `paligemma_with_expert.`)")]
     NotPi05 { path: PathBuf },
     #[error("{path}: missing tensor `{tensor}`")]

@@ -19,7 +19,7 @@ pub mod sampler;
 
 pub use capture::{AttentionCapture, Intervention, StepSelection};
 pub use checkpoint::Checkpoint;
-pub use config::ModelConfig;
+pub use config::{ModelConfig, Producer};
 pub use error::{CheckpointError, PolicyError, Result};
 pub use inputs::RawInputs;
 pub use model::{Pi05, Precision};

@@ -246,3 +246,53 @@ fn prompt_format_names_parse_and_unknown_ones_say_what_exists() {
         "{e}"
     );
 }
+
+/// lerobot 0.6.1's `resize_with_pad_torch` as its π0.5 calls it
+/// (tools/preprocess/make_torch_resize_fixtures.py): downscale, upscale, both aspect
+/// ratios, gray, and a frame already at the resolution.
+#[test]
+fn lerobot_resize_matches_resize_with_pad_torch() {
+    let cases = [
+        ("img_100x31", 48),
+        ("img_37x53", 32),
+        ("img_5x200", 48),
+        ("img_300x97", 48),
+        ("img_10x7", 32),
+        ("img_gray_41x29", 32),
+        ("img_224x224", 48),
+        ("img_32x32", 32),
+    ];
+    for (name, size) in cases {
+        let img = load_image(fix(&format!("{name}.png"))).unwrap();
+        let bytes = std::fs::read(fix(&format!("{name}_torch{size}.f32"))).unwrap();
+        let want: Vec<f32> = bytes
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        let got = ImagePreprocessor::with_method(size, ResizeMethod::LerobotTorch)
+            .process(&img)
+            .unwrap();
+        assert_eq!(got.pixels.len(), want.len(), "{name}");
+        let worst = got
+            .pixels
+            .iter()
+            .zip(&want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        // An ulp of [0, 1] is 6e-8, twice that after `* 2 - 1`: allow a few.
+        assert!(worst <= 5e-7, "{name} -> {size}: max |diff| {worst}");
+        // Not what openpi_client's PIL resize gives, where the frame is resized at all.
+        let pil = ImagePreprocessor::new(size).process(&img).unwrap();
+        let pil_diff = pil
+            .pixels
+            .iter()
+            .zip(&want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert_eq!(
+            pil_diff > 1e-3,
+            img.width != size || img.height != size,
+            "{name}"
+        );
+    }
+}

@@ -9,7 +9,11 @@
 //! passes (order as Pillow picks it, see [`PilVersion`]), each rounded and
 //! clamped to u8.
 
+mod torch;
+
 use std::path::Path;
+
+pub use torch::torch_resize_with_pad;
 
 use crate::error::{PreprocessError, Result};
 
@@ -349,24 +353,43 @@ pub struct ModelImage {
     pub mask: bool,
 }
 
+/// How a frame of another size reaches the checkpoint's resolution: as the producer that
+/// trained it resizes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ResizeMethod {
+    /// openpi: `openpi_client.image_tools.resize_with_pad` (PIL bilinear, uint8).
+    #[default]
+    OpenpiClient,
+    /// lerobot: `resize_with_pad_torch` inside the model (float bilinear, no antialias).
+    LerobotTorch,
+}
+
 /// Resizes every camera to the checkpoint's square resolution.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ImagePreprocessor {
     pub resolution: usize,
+    pub method: ResizeMethod,
 }
 
 impl ImagePreprocessor {
     pub fn new(resolution: usize) -> Self {
-        Self { resolution }
+        Self::with_method(resolution, ResizeMethod::default())
     }
 
-    /// resize_with_pad + scale to [-1, 1], C×H×W.
+    pub fn with_method(resolution: usize, method: ResizeMethod) -> Self {
+        Self { resolution, method }
+    }
+
+    /// Resize with padding (see [`ResizeMethod`]) + scale to [-1, 1], C×H×W.
     pub fn process(&self, img: &RgbImage) -> Result<ModelImage> {
-        let r = resize_with_pad(img, self.resolution, self.resolution)?;
-        Ok(ModelImage {
-            pixels: to_model_image(&r),
-            mask: true,
-        })
+        let s = self.resolution;
+        match self.method {
+            ResizeMethod::OpenpiClient => Ok(ModelImage {
+                pixels: to_model_image(&resize_with_pad(img, s, s)?),
+                mask: true,
+            }),
+            ResizeMethod::LerobotTorch => torch_resize_with_pad(img, s, s),
+        }
     }
 
     /// A camera the robot doesn't have: all -1 (black after scaling) and masked
