@@ -11,6 +11,7 @@ use candle_core::{Device, Tensor};
 use vla_policy::{AttentionCapture, ModelConfig, Pi05, RawInputs, SampleOptions};
 use vla_robot::{strategy_chunk, Intervention, Observation, Precision, RobotPolicy, StepSelection};
 
+use crate::checkpoint_args::CheckpointArgs;
 use crate::output::{chunk_table, json_rows, write_safetensors, CAPTURED_STEPS_KEY, DUMP_TENSOR};
 use crate::{model_source, npy, picture};
 
@@ -54,12 +55,8 @@ pub struct InferArgs {
     /// Noise as .npy, (chunk, max_action_dim) or (samples, chunk, max_action_dim).
     #[arg(long, value_name = "FILE.npy")]
     noise: Option<PathBuf>,
-    /// Tokenizer to use instead of the checkpoint's: a tokenizer.json or a SentencePiece .model.
-    #[arg(long)]
-    tokenizer: Option<PathBuf>,
-    /// openpi checkpoints with stats for several robots: the `assets/NAME/norm_stats.json` to use.
-    #[arg(long, value_name = "NAME")]
-    asset_id: Option<String>,
+    #[command(flatten)]
+    checkpoint: CheckpointArgs,
     /// f32 (parity with the reference) or bf16.
     #[arg(long, default_value = "f32")]
     precision: Precision,
@@ -291,13 +288,8 @@ fn infer_observation(
     let state = args.state.as_deref().map(parse_state).transpose()?;
     let device = Device::Cpu;
     let started = Instant::now();
-    let mut policy = RobotPolicy::load_for_asset(
-        dir,
-        args.tokenizer.as_deref(),
-        args.asset_id.as_deref(),
-        args.precision,
-        &device,
-    )?;
+    let options = args.checkpoint.load_options(dir)?;
+    let mut policy = RobotPolicy::load_with(dir, &options, args.precision, &device)?;
     let load_ms = started.elapsed().as_secs_f64() * 1e3;
     policy.intervention = args.intervention;
     policy.extra_capture = capture;

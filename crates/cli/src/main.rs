@@ -1,6 +1,7 @@
 //! `vla` — π0.5 inference, execution horizons, benchmarks and a policy server.
 
 mod bench;
+mod checkpoint_args;
 mod horizon;
 mod infer;
 mod model_source;

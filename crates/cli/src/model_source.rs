@@ -24,6 +24,7 @@ use anyhow::{bail, Result};
 use hf_hub::api::sync::ApiBuilder;
 use hf_hub::{Cache, Repo, RepoType};
 use indicatif::{ProgressBar, ProgressStyle};
+use vla_robot::TOKENIZER_FILES;
 
 pub fn resolve(model: &str) -> Result<PathBuf> {
     let path = PathBuf::from(model);
@@ -31,13 +32,45 @@ pub fn resolve(model: &str) -> Result<PathBuf> {
         return Ok(path);
     }
     if !path.exists() && is_repo_id(model) {
-        return resolve_hub(model, &hub_cache_dir());
+        return resolve_hub(model, &hub_cache_dir(), Contents::Checkpoint);
     }
     bail!("{model}: no such checkpoint directory")
 }
 
+/// The snapshot folder of hub repository `repo_id` holding a tokenizer (tokenizer.json or
+/// a SentencePiece tokenizer.model), from the cache or downloaded into it.
+pub fn resolve_tokenizer_repo(repo_id: &str) -> Result<PathBuf> {
+    resolve_hub(repo_id, &hub_cache_dir(), Contents::Tokenizer)
+}
+
+/// What a repository must hold to be used.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Contents {
+    Checkpoint,
+    Tokenizer,
+}
+
+impl Contents {
+    /// Files of a repository that are downloaded.
+    fn wanted(self, file: &str) -> bool {
+        match self {
+            Contents::Checkpoint => wanted(file),
+            Contents::Tokenizer => TOKENIZER_FILES.contains(&file),
+        }
+    }
+
+    /// Why a snapshot folder cannot serve, if it cannot.
+    fn incomplete(self, snapshot: &Path) -> Option<String> {
+        match self {
+            Contents::Checkpoint => incomplete(snapshot),
+            Contents::Tokenizer => (!TOKENIZER_FILES.iter().any(|f| snapshot.join(f).is_file()))
+                .then(|| "tokenizer.json or tokenizer.model".to_string()),
+        }
+    }
+}
+
 /// `owner/name` as the hub spells repository ids.
-fn is_repo_id(s: &str) -> bool {
+pub fn is_repo_id(s: &str) -> bool {
     let ok = |part: &str| {
         !part.is_empty()
             && !part.starts_with(['.', '-'])
@@ -84,7 +117,7 @@ fn wanted(file: &str) -> bool {
         return file.ends_with("/norm_stats.json"); // openpi keeps stats under assets/<robot>/
     }
     file == "config.json"
-        || file == "tokenizer.json"
+        || TOKENIZER_FILES.contains(&file)
         || file == "norm_stats.json"
         || file == "model.safetensors"
         || file == "model.safetensors.index.json"
@@ -121,20 +154,20 @@ fn incomplete(snapshot: &Path) -> Option<String> {
 }
 
 /// The snapshot `refs/main` names, with the reason it is unusable if it is.
-fn cached_snapshot(repo_dir: &Path) -> std::result::Result<PathBuf, String> {
+fn cached_snapshot(repo_dir: &Path, contents: Contents) -> std::result::Result<PathBuf, String> {
     let commit =
         std::fs::read_to_string(repo_dir.join("refs").join("main")).map_err(|_| String::new())?;
     let snapshot = repo_dir.join("snapshots").join(commit.trim());
-    match incomplete(&snapshot) {
+    match contents.incomplete(&snapshot) {
         None => Ok(snapshot),
         Some(missing) => Err(format!(" (cached snapshot lacks {missing})")),
     }
 }
 
-fn resolve_hub(repo_id: &str, cache_dir: &Path) -> Result<PathBuf> {
+fn resolve_hub(repo_id: &str, cache_dir: &Path, contents: Contents) -> Result<PathBuf> {
     let repo = Repo::new(repo_id.to_string(), RepoType::Model);
     let repo_dir = cache_dir.join(repo.folder_name());
-    let cached = cached_snapshot(&repo_dir);
+    let cached = cached_snapshot(&repo_dir, contents);
     let lacks = cached.as_ref().err().cloned().unwrap_or_default();
     let not_cached = |why: &str| {
         anyhow::anyhow!(
@@ -180,26 +213,37 @@ fn resolve_hub(repo_id: &str, cache_dir: &Path) -> Result<PathBuf> {
         .siblings
         .iter()
         .map(|s| s.rfilename.as_str())
-        .filter(|f| wanted(f))
+        .filter(|f| contents.wanted(f))
         .collect();
-    if !files.contains(&"config.json") {
-        bail!("{repo_id}: the hub repository has no config.json, so it is not a checkpoint");
+    let (noun, needed) = match contents {
+        Contents::Checkpoint => ("checkpoint", "config.json"),
+        Contents::Tokenizer => ("tokenizer", "tokenizer.json or tokenizer.model"),
+    };
+    if contents == Contents::Checkpoint && !files.contains(&"config.json") || files.is_empty() {
+        bail!("{repo_id}: the hub repository has no {needed}, so it is not a {noun}");
     }
     let mut snapshot = None;
     for file in files {
         let path = remote.download(file).map_err(|e| {
-            anyhow::anyhow!(
-                "{repo_id}: downloading {file} failed: {}",
-                one_line(&e.to_string())
-            )
+            let e = one_line(&e.to_string());
+            // A gated repository (PaliGemma's is) answers 401/403 until its licence is accepted.
+            let gated = if e.contains("401") || e.contains("403") {
+                "; if the repository is gated, accept its licence on huggingface.co with your account and set HF_TOKEN"
+            } else {
+                ""
+            };
+            anyhow::anyhow!("{repo_id}: downloading {file} failed: {e}{gated}")
         })?;
-        if file == "config.json" {
+        // Top-level files lie in the snapshot folder itself.
+        if !file.contains('/') {
             snapshot = path.parent().map(Path::to_path_buf);
         }
     }
-    let snapshot = snapshot.expect("config.json was downloaded");
-    if let Some(missing) = incomplete(&snapshot) {
-        bail!("{repo_id}: the hub repository lacks {missing}, so it is not a complete checkpoint");
+    let Some(snapshot) = snapshot else {
+        bail!("{repo_id}: the hub repository has no {needed}, so it is not a {noun}");
+    };
+    if let Some(missing) = contents.incomplete(&snapshot) {
+        bail!("{repo_id}: the hub repository lacks {missing}, so it is not a complete {noun}");
     }
     Ok(snapshot)
 }

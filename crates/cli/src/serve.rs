@@ -1,7 +1,6 @@
 //! `vla serve`: the policy behind openpi's websocket protocol. The adapter (observation keys,
 //! replies, seeds) is `vla_robot::OpenpiPolicy`; this file is the command line.
 
-use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -11,6 +10,7 @@ use vla_robot::{
 };
 use vla_server::DEFAULT_MAX_MESSAGE_BYTES;
 
+use crate::checkpoint_args::CheckpointArgs;
 use crate::model_source;
 
 #[derive(clap::Args)]
@@ -28,12 +28,8 @@ pub struct ServeArgs {
     /// autohorizon | static:E | random[:SEED] | action-trigger:T | uncertainty:T[:K]
     #[arg(long, default_value = "autohorizon")]
     strategy: Strategy,
-    /// Tokenizer to use instead of the checkpoint's: a tokenizer.json or a SentencePiece .model.
-    #[arg(long)]
-    tokenizer: Option<PathBuf>,
-    /// openpi checkpoints with stats for several robots: the `assets/NAME/norm_stats.json` to use.
-    #[arg(long, value_name = "NAME")]
-    asset_id: Option<String>,
+    #[command(flatten)]
+    checkpoint: CheckpointArgs,
     /// f32 (parity with the reference) or bf16.
     #[arg(long, default_value = "f32")]
     precision: Precision,
@@ -48,14 +44,9 @@ pub struct ServeArgs {
 pub fn run(args: ServeArgs) -> Result<()> {
     let dir = model_source::resolve(&args.model)?;
     let started = Instant::now();
-    let mut policy = RobotPolicy::load_for_asset(
-        &dir,
-        args.tokenizer.as_deref(),
-        args.asset_id.as_deref(),
-        args.precision,
-        &Device::Cpu,
-    )
-    .with_context(|| format!("{}: cannot load the policy", dir.display()))?;
+    let options = args.checkpoint.load_options(&dir)?;
+    let mut policy = RobotPolicy::load_with(&dir, &options, args.precision, &Device::Cpu)
+        .with_context(|| format!("{}: cannot load the policy", dir.display()))?;
     for warning in policy.load_warnings() {
         eprintln!("warning: {warning}");
     }

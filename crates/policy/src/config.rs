@@ -443,12 +443,18 @@ mod tests {
         let e = ModelConfig::from_file(&dir.join("config.json"))
             .unwrap_err()
             .to_string();
-        assert!(e.contains("action_horizon") && e.contains("train_pytorch"), "{e}");
+        assert!(
+            e.contains("action_horizon") && e.contains("train_pytorch"),
+            "{e}"
+        );
         std::fs::write(dir.join("adapter_config.json"), "{}").unwrap();
         let e = ModelConfig::from_file(&dir.join("config.json"))
             .unwrap_err()
             .to_string();
-        assert!(e.contains("PEFT adapter") && e.contains("merge_and_unload"), "{e}");
+        assert!(
+            e.contains("PEFT adapter") && e.contains("merge_and_unload"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

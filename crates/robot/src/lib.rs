@@ -19,7 +19,7 @@ pub mod policy;
 
 pub use chunk::{horizon_attention, mean_of_samples, strategy_chunk};
 pub use openpi::{model_name, OpenpiPolicy};
-pub use policy::{Observation, RobotChunk, RobotPolicy};
+pub use policy::{LoadOptions, Observation, RobotChunk, RobotPolicy, TOKENIZER_FILES};
 
 pub use autohorizon::runner::{ChunkPolicy, ChunkRunner};
 pub use autohorizon::strategy::{ChunkRequest, HorizonStrategy, PredictedChunk, Strategy};
@@ -27,5 +27,5 @@ pub use vla_policy::{
     retain_freed_buffers, AttentionCapture, Device, Intervention, PolicyError, Precision,
     StepSelection,
 };
-pub use vla_preprocess::{load_image, RgbImage};
+pub use vla_preprocess::{load_image, PromptFormat, RgbImage};
 pub use vla_server::{ServeConfig, Server, ShutdownHandle};

@@ -10,18 +10,27 @@ use autohorizon::runner::ChunkPolicy;
 use autohorizon::strategy::{ChunkRequest, PredictedChunk};
 use candle_core::{Device, Tensor};
 use vla_policy::noise::standard_normal;
+use vla_policy::Producer;
 use vla_policy::{
     AttentionCapture, Intervention, Pi05, PolicyError, Precision, PrefixInputs, SampleOptions,
     StepSelection,
 };
-use vla_preprocess::{ImagePreprocessor, Normalizer, PromptTokenizer, RgbImage};
+use vla_preprocess::{
+    ImagePreprocessor, Normalizer, PromptFormat, PromptTokenizer, RelativeActions, ResizeMethod,
+    RgbImage,
+};
 
 use crate::chunk::{mean_of_samples, strategy_chunk};
 
 type Result<T> = std::result::Result<T, PolicyError>;
 
-/// Where a checkpoint directory may keep its tokenizer, in the order they are looked for.
-const TOKENIZER_FILES: [&str; 2] = ["tokenizer.json", "paligemma_tokenizer.model"];
+/// Where a checkpoint (or tokenizer) directory may keep its tokenizer, in the order they are
+/// looked for: HF's tokenizer.json, openpi's SentencePiece file, HF's SentencePiece file.
+pub const TOKENIZER_FILES: [&str; 3] = [
+    "tokenizer.json",
+    "paligemma_tokenizer.model",
+    "tokenizer.model",
+];
 
 /// One observation as the robot sees it.
 #[derive(Debug, Clone, Default)]
@@ -47,10 +56,24 @@ pub struct RobotChunk {
     pub warnings: Vec<String>,
 }
 
+/// What loading takes besides the checkpoint directory, for what its files leave open.
+#[derive(Debug, Clone, Default)]
+pub struct LoadOptions {
+    /// A tokenizer file to use instead of the checkpoint's own (see [`RobotPolicy::load`]).
+    pub tokenizer: Option<PathBuf>,
+    /// openpi's normalisation stats of this robot (`assets/<asset_id>/norm_stats.json`),
+    /// for checkpoints that hold several.
+    pub asset_id: Option<String>,
+    /// How the prompt is written; the files cannot tell (see [`PromptFormat`]).
+    pub prompt_format: PromptFormat,
+}
+
 pub struct RobotPolicy {
     model: Pi05,
     tokenizer: PromptTokenizer,
     normalizer: Normalizer,
+    /// lerobot's relative actions: the state is added back to the predicted offsets.
+    relative_actions: Option<RelativeActions>,
     images: ImagePreprocessor,
     action_dim: usize,
     /// Seed of the next chunk's noise; advanced per chunk so successive chunks differ.
@@ -72,20 +95,25 @@ impl RobotPolicy {
         precision: Precision,
         device: &Device,
     ) -> Result<Self> {
-        Self::load_for_asset(dir, tokenizer, None, precision, device)
+        let options = LoadOptions {
+            tokenizer: tokenizer.map(Path::to_path_buf),
+            ..LoadOptions::default()
+        };
+        Self::load_with(dir, &options, precision, device)
     }
 
-    /// [`RobotPolicy::load`] with openpi's normalisation stats of robot `asset_id`
-    /// (`assets/<asset_id>/norm_stats.json`), for checkpoints that hold several.
-    pub fn load_for_asset(
+    /// [`RobotPolicy::load`] with everything the checkpoint's files leave open.
+    ///
+    /// Frames are resized as the checkpoint's producer does ([`Producer`]): lerobot inside
+    /// its model, openpi in its client.
+    pub fn load_with(
         dir: &Path,
-        tokenizer: Option<&Path>,
-        asset_id: Option<&str>,
+        options: &LoadOptions,
         precision: Precision,
         device: &Device,
     ) -> Result<Self> {
-        let tokenizer_path: PathBuf = match tokenizer {
-            Some(path) => path.to_path_buf(),
+        let tokenizer_path: PathBuf = match &options.tokenizer {
+            Some(path) => path.clone(),
             None => TOKENIZER_FILES
                 .iter()
                 .map(|name| dir.join(name))
@@ -100,20 +128,28 @@ impl RobotPolicy {
         };
         let config = vla_policy::ModelConfig::from_file(&dir.join("config.json"))?;
         let tokenizer = PromptTokenizer::from_file(&tokenizer_path, config.tokenizer_max_length)
+            .map_err(preprocess_error)?
+            .with_format(options.prompt_format, config.max_state_dim);
+        let relative_actions =
+            RelativeActions::load(dir, config.relative_actions).map_err(preprocess_error)?;
+        let (normalizer, warnings) = Normalizer::load_for_asset(dir, options.asset_id.as_deref())
             .map_err(preprocess_error)?;
         let model = Pi05::load(dir, precision, device)?;
-        let (normalizer, warnings) =
-            Normalizer::load_for_asset(dir, asset_id).map_err(preprocess_error)?;
         let cfg = model.config();
+        let resize = match cfg.producer {
+            Producer::Lerobot => ResizeMethod::LerobotTorch,
+            Producer::Openpi => ResizeMethod::OpenpiClient,
+        };
         let action_dim = cfg
             .action_dim
             .or(normalizer.action_dim())
             .unwrap_or(cfg.max_action_dim)
             .min(cfg.max_action_dim);
         Ok(Self {
-            images: ImagePreprocessor::new(cfg.vision.image_size),
+            images: ImagePreprocessor::with_method(cfg.vision.image_size, resize),
             tokenizer,
             normalizer,
+            relative_actions,
             action_dim,
             next_seed: 0,
             intervention: None,
@@ -202,6 +238,13 @@ impl RobotPolicy {
                 )));
             }
         }
+        if self.relative_actions.is_some() && state.len() < self.action_dim {
+            return Err(PolicyError::Input(format!(
+                "this checkpoint predicts actions relative to the robot state: send the state ({} values or more, got {})",
+                self.action_dim,
+                state.len()
+            )));
+        }
         let normalized = self
             .normalizer
             .normalize_state(&state)
@@ -263,11 +306,17 @@ impl RobotPolicy {
         let raw = sample.actions.flatten_all()?.to_vec1::<f32>()?;
         let mut unnormalized = Vec::with_capacity(batch);
         for row in raw.chunks_exact(chunk * model_dim) {
-            unnormalized.push(
-                self.normalizer
-                    .unnormalize_actions(row, model_dim, self.action_dim)
-                    .map_err(preprocess_error)?,
-            );
+            let mut actions = self
+                .normalizer
+                .unnormalize_actions(row, model_dim, self.action_dim)
+                .map_err(preprocess_error)?;
+            if let Some(relative) = &self.relative_actions {
+                let state = observation.state.as_deref().unwrap_or_default();
+                relative
+                    .to_absolute(&mut actions, self.action_dim, state)
+                    .map_err(preprocess_error)?;
+            }
+            unnormalized.push(actions);
         }
         Ok(RobotChunk {
             actions: mean_of_samples(&unnormalized),

@@ -12,15 +12,15 @@ use super::stats::{bad, read_json, FeatureStats, Flavor, NormMode};
 use crate::error::Result;
 
 #[derive(Deserialize)]
-struct ProcessorFile {
-    steps: Vec<ProcessorStep>,
+pub(super) struct ProcessorFile {
+    pub(super) steps: Vec<ProcessorStep>,
 }
 
 #[derive(Deserialize)]
-struct ProcessorStep {
-    registry_name: Option<String>,
-    /// Only the (un)normaliser steps' configs are read; others may hold anything.
-    config: Option<serde_json::Value>,
+pub(super) struct ProcessorStep {
+    pub(super) registry_name: Option<String>,
+    /// Each reader parses the configs of its own steps; others may hold anything.
+    pub(super) config: Option<serde_json::Value>,
     state_file: Option<String>,
 }
 

@@ -21,8 +21,10 @@ use crate::error::{PreprocessError, Result, Warning};
 
 mod lerobot;
 mod openpi;
+mod relative;
 mod stats;
 
+pub use relative::RelativeActions;
 pub use stats::NormMode;
 use stats::{FeatureStats, Flavor};
 
