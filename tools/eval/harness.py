@@ -5,7 +5,9 @@ unchanged `openpi_client.websocket_client_policy.WebsocketClientPolicy` connects
 for every task and episode the simulator is run with positions drawn from a held-out seed
 (EVAL_SEED_BASE + episode: training demos use seeds from 0; the same seeds for every
 strategy, so cells are paired). The client renders a frame only when it asks for a new chunk,
-sends {camera frame (uint8 HWC, the engine resizes), state, prompt}, executes the reply's first
+resizes it as openpi clients do (`openpi_client.image_tools.resize_with_pad` to the server's
+`image_resolution`, the PIL resize the training frames had), sends {frame, state, prompt},
+executes the reply's first
 `execution_horizon` actions, and stops at `info["success"]` or --max-steps.
 
 Recorded per episode: success, steps, chunks requested, horizons chosen, client round-trip
@@ -91,6 +93,9 @@ class Server:
 
 
 def run_episode(policy, env: mwenv.Env, seed: int, max_steps: int) -> dict:
+    from openpi_client import image_tools
+
+    size = policy.get_server_metadata()["image_resolution"]
     env.env.seed(seed)
     obs = env.reset()
     dt = float(env.env.dt)
@@ -100,7 +105,7 @@ def run_episode(policy, env: mwenv.Env, seed: int, max_steps: int) -> dict:
     horizons, rtt, infer_ms = [], [], []
     steps, success = 0, False
     while steps < max_steps and not success:
-        frame = env.render()
+        frame = image_tools.resize_with_pad(env.render(), size[0], size[1])
         request = {CAMERA: frame, "observation.state": mwenv.policy_state(obs, STATE_FEATURES[0]), "prompt": env.prompt}
         t = time.perf_counter()
         reply = policy.infer(request)

@@ -11,6 +11,16 @@ tests/fixtures/lerobot_pipeline/ (lerobot >= 0.5.1 fine-tune)
     frames:        top.png (40x31), a_front.png (23x57); wrist_right is not given
     reference.safetensors  noise, actions (lerobot's pipeline: prepare_observation_for_inference
                   -> preprocessor -> PI05Policy.predict_action_chunk(noise) -> postprocessor)
+tests/fixtures/pi05_base_layout/ (laid out like lerobot/pi05_base)
+    checkpoint/   lerobot's config.json and processors (no stats: the normaliser has no
+                  state_file), weights written by safetensors.torch.save_model(PI05Pytorch):
+                  names without "model.", the tied embedding as lm_head only, f32; no tokenizer
+    frames:        base.png (40x31)
+    reference.safetensors  noise, actions from lerobot's OWN loading of that directory
+                  (PI05Policy.from_pretrained, which re-ties the embedding and adds "model.",
+                  and PolicyProcessorPipeline.from_pretrained), then its pipeline as above
+tests/fixtures/lerobot_bf16_mixed/ the same, as a lerobot bf16 fine-tune: lerobot's own bf16
+                  cast (vision path and norms stay f32) saved by save_pretrained; reference in f32
 tests/fixtures/openpi_pipeline/ (openpi PyTorch conversion of a pi05_libero-like model)
     checkpoint/   safetensors.torch.save_model(PI05Pytorch) (openpi's converter call: names
                   without "model.", the tied embedding kept as lm_head only), the converter's
@@ -49,7 +59,7 @@ from PIL import Image
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from make_parity_fixture import TINY_ARCHITECTURE, randomize_  # noqa: E402
-from pi05_ref import build_policy  # noqa: E402
+from pi05_ref import build_policy, patched_sizes, read_checkpoint_config  # noqa: E402
 
 from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature  # noqa: E402
 from lerobot.policies.pi05.configuration_pi05 import PI05Config  # noqa: E402
@@ -156,6 +166,80 @@ def lerobot_pipeline(out: Path):
     print("lerobot_pipeline", actions.shape, float(actions.abs().max()))
 
 
+def pi05_base_layout(out: Path, mixed_bf16: bool = False):
+    """mixed_bf16: instead, a lerobot bf16 fine-tune as save_pretrained writes it: lerobot's own
+    `to_bfloat16_for_selected_params` cast (bf16 except the vision path and the norms, which stay
+    f32), `model.` names; the reference then runs lerobot in float32 on those same values."""
+    from lerobot.policies.pi05.modeling_pi05 import PI05Policy
+    from lerobot.processor import PolicyProcessorPipeline
+    from transformers import PreTrainedTokenizerFast
+
+    ckpt = out / "checkpoint"
+    if out.exists():
+        shutil.rmtree(out)
+    ckpt.mkdir(parents=True)
+    size = TINY_ARCHITECTURE["vision"]["image_size"]
+    cams = ["base_0_rgb", "left_wrist_0_rgb", "right_wrist_0_rgb"]
+    features = {f"observation.images.{c}": PolicyFeature(type=FeatureType.VISUAL, shape=(3, size, size)) for c in cams}
+    config = PI05Config(input_features=features,
+                        output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(32,))},
+                        chunk_size=8, n_action_steps=8, num_inference_steps=5, image_resolution=(size, size),
+                        tokenizer_max_length=40, dtype="bfloat16" if mixed_bf16 else "float32", device="cpu")
+    policy = tiny_policy(config, seed=14 if mixed_bf16 else 13)
+    if mixed_bf16:
+        policy.model.paligemma_with_expert.to_bfloat16_for_selected_params("bfloat16")
+    tok = PreTrainedTokenizerFast(tokenizer_file=str(PRE_FIX / "tokenizer.json"), pad_token="<pad>",
+                                  bos_token="<bos>", eos_token="<eos>", unk_token="<unk>")
+    with mock.patch("transformers.AutoTokenizer.from_pretrained", return_value=tok):
+        pre, post = make_pi05_pre_post_processors(config, None)
+    policy.save_pretrained(ckpt)
+    if not mixed_bf16:
+        save_model(policy.model, str(ckpt / "model.safetensors"))  # PI05Pytorch's own names
+    pre.save_pretrained(ckpt)
+    post.save_pretrained(ckpt)
+    cfg = json.loads((ckpt / "config.json").read_text())
+    cfg["architecture"] = TINY_ARCHITECTURE
+    (ckpt / "config.json").write_text(json.dumps(cfg, indent=4))
+    from safetensors import safe_open
+
+    with safe_open(str(ckpt / "model.safetensors"), framework="pt") as f:
+        names = list(f.keys())
+        dtypes = {str(f.get_slice(n).get_dtype()) for n in names}
+    prefix = "model." if mixed_bf16 else ""
+    assert all(n.startswith("model.") == mixed_bf16 for n in names)
+    assert prefix + "paligemma_with_expert.paligemma.lm_head.weight" in names
+    assert not any(n.endswith("embed_tokens.weight") for n in names)
+    assert dtypes == ({"BF16", "F32"} if mixed_bf16 else {"F32"}), dtypes
+
+    # lerobot reads that directory back with its own loaders (in float32 on the stored values).
+    config2, arch = read_checkpoint_config(ckpt)
+    config2.dtype = "float32"
+    with patched_sizes(arch):
+        loaded = PI05Policy.from_pretrained(ckpt, config=config2)
+    loaded.eval()
+    with mock.patch("transformers.AutoTokenizer.from_pretrained", return_value=tok):
+        pre2 = PolicyProcessorPipeline.from_pretrained(ckpt, config_filename="policy_preprocessor.json")
+    from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
+
+    post2 = PolicyProcessorPipeline.from_pretrained(ckpt, config_filename="policy_postprocessor.json",
+                                                    to_transition=policy_action_to_transition,
+                                                    to_output=transition_to_policy_action)
+    img = frame(7, 40, 31)
+    Image.fromarray(img).save(out / "base.png")
+    state = np.array([0.25, -0.5, 0.75, 0.1], dtype=np.float32)
+    obs = prepare_observation_for_inference({"observation.images.base_0_rgb": img.copy(), "observation.state": state.copy()},
+                                            torch.device("cpu"), task=TASK)
+    batch = pre2(obs)
+    noise = torch.from_numpy(np.random.default_rng(7).standard_normal((1, 8, 32)).astype(np.float32))
+    with torch.no_grad():
+        actions = post2(loaded.predict_action_chunk(batch, noise=noise.clone()))
+    save_file({"noise": noise.contiguous(), "actions": actions.float().contiguous(), "state": torch.from_numpy(state)},
+              str(out / "reference.safetensors"))
+    json.dump({"task": TASK, "state": state.tolist(), "cameras_given": ["base_0_rgb"]}, open(out / "meta.json", "w"),
+              indent=1)
+    print(out.name, actions.shape, float(actions.abs().max()), sorted(dtypes))
+
+
 def openpi_pipeline(out: Path, src: Path):
     import sentencepiece
 
@@ -247,6 +331,8 @@ def main():
     args = ap.parse_args()
     torch.manual_seed(0)
     lerobot_pipeline(FIX / "lerobot_pipeline")
+    pi05_base_layout(FIX / "pi05_base_layout")
+    pi05_base_layout(FIX / "lerobot_bf16_mixed", mixed_bf16=True)
     openpi_pipeline(FIX / "openpi_pipeline", args.openpi_src)
 
 

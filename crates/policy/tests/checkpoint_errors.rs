@@ -140,10 +140,15 @@ fn non_safetensors_file_is_rejected_with_its_path() {
 fn unknown_variant_names_config_and_variant() {
     let (_tmp, dir) = edited_checkpoint(|_, d, s, b| Some((d, s, b)));
     let config_path = dir.join("config.json");
-    let config = std::fs::read_to_string(&config_path)
+    let mut config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&config_path).unwrap()).unwrap();
+    // The name is only looked up where no "architecture" block gives the sizes.
+    config["action_expert_variant"] = "gemma_7b".into();
+    config["architecture"]
+        .as_object_mut()
         .unwrap()
-        .replace("\"gemma_300m\"", "\"gemma_7b\"");
-    std::fs::write(&config_path, config).unwrap();
+        .remove("expert");
+    std::fs::write(&config_path, config.to_string()).unwrap();
     let error = Pi05::load(&dir, Precision::F32, &Device::Cpu)
         .err()
         .expect("unknown variant must fail");

@@ -178,4 +178,19 @@ fn openpi_assets_are_picked_by_name_or_listed() {
         e.contains("no assets/libero/norm_stats.json") && e.contains("aloha, droid"),
         "{e}"
     );
+    // openpi's default asset id is the dataset's repo id: one folder deeper.
+    add("physical-intelligence/libero");
+    let (nested, _) = Normalizer::load_for_asset(&d, Some("physical-intelligence/libero")).unwrap();
+    assert_eq!(nested.state_dim(), one.state_dim());
+    assert!(format!("{nested:?}").contains("assets/physical-intelligence/libero/norm_stats.json"));
+    let e = Normalizer::load(&d).unwrap_err().to_string();
+    assert!(
+        e.contains("aloha, droid, physical-intelligence/libero"),
+        "{e}"
+    );
+    // Only listed ids are read: nothing outside assets/ is reachable through the id.
+    let e = Normalizer::load_for_asset(&d, Some("../assets/droid"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no assets/../assets/droid"), "{e}");
 }

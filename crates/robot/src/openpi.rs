@@ -65,7 +65,10 @@ pub struct OpenpiPolicy {
     next_seed: u64,
     cameras: Vec<String>,
     image_size: usize,
+    /// The state length the stats fix, checked when the request is decoded.
     state_dim: Option<usize>,
+    /// The length config.json declares (an upper bound without stats).
+    declared_state_dim: Option<usize>,
     chunk_size: usize,
     action_dim: usize,
 }
@@ -79,8 +82,9 @@ impl OpenpiPolicy {
         seed: u64,
     ) -> Self {
         let cfg = policy.model().config();
-        let (image_size, state_dim, chunk_size) =
+        let (image_size, declared_state_dim, chunk_size) =
             (cfg.vision.image_size, cfg.state_dim, cfg.chunk_size);
+        let state_dim = policy.required_state_dim();
         let action_dim = policy.action_dim();
         let cameras = policy.camera_names();
         let request = strategy.request();
@@ -95,6 +99,7 @@ impl OpenpiPolicy {
             cameras,
             image_size,
             state_dim,
+            declared_state_dim,
             chunk_size,
             action_dim,
         }
@@ -132,7 +137,10 @@ impl OpenpiPolicy {
         }
         let state = match self.state_dim {
             Some(n) => Some(obs.f32_vector_len(STATE_KEY, n)?),
-            None if obs.contains(STATE_KEY) => Some(obs.f32_vector(STATE_KEY)?),
+            // The policy checks that it is no longer than the config declares.
+            None if obs.contains(STATE_KEY) || self.declared_state_dim.is_some() => {
+                Some(obs.f32_vector(STATE_KEY)?)
+            }
             None => None,
         };
         Ok(Observation {
@@ -189,7 +197,7 @@ impl ServedPolicy for OpenpiPolicy {
             .iter()
             .map(|c| InputFeature::new(c.clone(), "uint8", vec![s, s, 3]))
             .collect();
-        if let Some(n) = self.state_dim {
+        if let Some(n) = self.state_dim.or(self.declared_state_dim) {
             input_features.push(InputFeature::new(STATE_KEY, "float32", vec![n]));
         }
         input_features.push(InputFeature::new(PROMPT_KEY, "str", vec![]));

@@ -167,6 +167,16 @@ impl RobotPolicy {
         self.action_dim
     }
 
+    /// The state length this checkpoint requires: fixed by its normalisation stats, else by
+    /// config.json's state feature — unless that is `max_state_dim`, which lerobot declares for
+    /// checkpoints saved without a state feature (pi05_base) and which only bounds the length.
+    pub fn required_state_dim(&self) -> Option<usize> {
+        let cfg = self.model.config();
+        self.normalizer
+            .state_dim()
+            .or(cfg.state_dim.filter(|&n| n != cfg.max_state_dim))
+    }
+
     /// Warnings raised while loading (e.g. no normalisation stats: identity is used).
     pub fn load_warnings(&self) -> &[String] {
         &self.load_warnings
@@ -230,12 +240,21 @@ impl RobotPolicy {
             image_masks.push(processed.mask);
         }
         let state = observation.state.clone().unwrap_or_default();
-        if let Some(expected) = cfg.state_dim.or(self.normalizer.state_dim()) {
-            if observation.state.is_some() && state.len() != expected {
-                return Err(PolicyError::Input(format!(
-                    "state has {} values, this checkpoint expects {expected}",
-                    state.len()
-                )));
+        if observation.state.is_some() {
+            match (self.required_state_dim(), cfg.state_dim) {
+                (Some(expected), _) if state.len() != expected => {
+                    return Err(PolicyError::Input(format!(
+                        "state has {} values, this checkpoint expects {expected}",
+                        state.len()
+                    )))
+                }
+                (None, Some(most)) if state.len() > most => {
+                    return Err(PolicyError::Input(format!(
+                        "state has {} values, this checkpoint takes at most {most}",
+                        state.len()
+                    )))
+                }
+                _ => {}
             }
         }
         if self.relative_actions.is_some() && state.len() < self.action_dim {

@@ -173,3 +173,21 @@ fn relative_actions_need_the_state() {
         .to_string();
     assert!(err.contains("relative to the robot state"), "{err}");
 }
+
+/// A lerobot bf16 fine-tune: lerobot's own bf16 cast keeps the vision path and the norms in
+/// f32, so one file holds both dtypes; compared in f32 on the stored values.
+#[test]
+fn lerobot_mixed_bf16_checkpoint_runs_as_lerobot_runs_it() {
+    let dir = fixture("lerobot_bf16_mixed");
+    let reference = reference(&dir);
+    let options = LoadOptions {
+        tokenizer: Some(fixture("lerobot_pipeline").join("tokenizer.json")),
+        ..LoadOptions::default()
+    };
+    let state = floats(&reference["state"]);
+    let got = run(&dir, &options, &[("base_0_rgb", "base.png")], state);
+    let want = floats(&reference["actions"]);
+    let diff = max_diff(&got, &want);
+    eprintln!("lerobot bf16+f32 checkpoint: max |actions - lerobot| = {diff:e}");
+    assert!(diff <= 1e-4, "actions differ from lerobot's by {diff}");
+}

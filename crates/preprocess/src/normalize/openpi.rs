@@ -84,13 +84,27 @@ pub(super) fn find_stats(dir: &Path, asset_id: Option<&str>) -> Result<Option<Pa
     if direct.is_file() && asset_id.is_none() {
         return Ok(Some(direct));
     }
-    let mut assets: Vec<String> = std::fs::read_dir(dir.join("assets"))
+    // openpi's asset id defaults to the dataset's repo id, so `assets/physical-intelligence/libero/`.
+    let mut assets: Vec<String> = Vec::new();
+    for entry in std::fs::read_dir(dir.join("assets"))
         .into_iter()
         .flatten()
-        .filter_map(|e| e.ok())
-        .filter(|e| e.path().join("norm_stats.json").is_file())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .collect();
+        .flatten()
+    {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if entry.path().join("norm_stats.json").is_file() {
+            assets.push(name.clone());
+        }
+        for inner in std::fs::read_dir(entry.path())
+            .into_iter()
+            .flatten()
+            .flatten()
+        {
+            if inner.path().join("norm_stats.json").is_file() {
+                assets.push(format!("{name}/{}", inner.file_name().to_string_lossy()));
+            }
+        }
+    }
     assets.sort();
     let path_of = |asset: &str| dir.join("assets").join(asset).join("norm_stats.json");
     match (asset_id, assets.as_slice()) {
