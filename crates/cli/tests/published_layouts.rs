@@ -186,3 +186,68 @@ fn openpi_conversion_runs_end_to_end() {
     assert_eq!(code, Some(2), "clap usage error");
     assert!(stderr.contains("task-only"), "{stderr}");
 }
+
+/// A hub that lists the gated repository but refuses its files, as huggingface.co does before
+/// the licence is accepted: the one-line error says how to get access, or what to pass instead.
+#[test]
+fn a_gated_tokenizer_repository_says_how_to_get_access() {
+    use std::io::{BufRead, BufReader, Write};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let endpoint = format!("http://{}", listener.local_addr().unwrap());
+    std::thread::spawn(move || {
+        for stream in listener.incoming().flatten() {
+            let mut reader = BufReader::new(stream.try_clone().unwrap());
+            let mut request_line = String::new();
+            let _ = reader.read_line(&mut request_line);
+            let mut header = String::new();
+            while reader.read_line(&mut header).is_ok_and(|n| n > 2) {
+                header.clear();
+            }
+            let (status, body) = if request_line.contains("/api/models/") {
+                (
+                    "200 OK",
+                    r#"{"sha":"8d2f7bc9c15d71a00c14f9eed7f9f6b6b7c0a7f1","siblings":[{"rfilename":"tokenizer.json"},{"rfilename":"config.json"}]}"#,
+                )
+            } else {
+                (
+                    "403 Forbidden",
+                    r#"{"error":"Access to model google/paligemma-3b-pt-224 is restricted. You must have access to it and be authenticated to access it. Please log in."}"#,
+                )
+            };
+            let mut stream = stream;
+            let _ = write!(
+                stream,
+                "HTTP/1.1 {status}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+                body.len()
+            );
+        }
+    });
+    let dir = fixture("pi05_base_layout");
+    let cache = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_vla"))
+        .arg("infer")
+        .arg("--model")
+        .arg(dir.join("checkpoint"))
+        .args(["--image", "base_0_rgb=base.png", "--prompt", TASK])
+        .current_dir(&dir)
+        .env_remove("HF_TOKEN")
+        .env_remove("HF_HOME")
+        .env_remove("HF_HUB_OFFLINE")
+        .env("HF_ENDPOINT", &endpoint)
+        .env("HF_HUB_CACHE", cache.path())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    let line = stderr.trim();
+    assert_eq!(line.lines().count(), 1, "{stderr}");
+    for needed in [
+        "google/paligemma-3b-pt-224",
+        "403",
+        "gated",
+        "HF_TOKEN",
+        "--tokenizer",
+    ] {
+        assert!(line.contains(needed), "`{needed}` missing from: {line}");
+    }
+}

@@ -33,6 +33,10 @@ struct MappedFile {
 /// The names lerobot writes start with `model.`; openpi's PyTorch conversion drops it.
 const LEROBOT_PREFIX: &str = "model.";
 const POLICY_ROOT: &str = "paligemma_with_expert.";
+/// PaliGemma's token embedding, and the lm_head it is tied to (the only copy some files keep).
+const EMBED_TOKENS: &str =
+    "paligemma_with_expert.paligemma.model.language_model.embed_tokens.weight";
+const LM_HEAD: &str = "paligemma_with_expert.paligemma.lm_head.weight";
 
 #[derive(Debug)]
 pub struct Checkpoint {
@@ -95,6 +99,16 @@ impl Checkpoint {
         } else {
             return Err(CheckpointError::NotPi05 { path: weights_path });
         };
+        // The token embedding is under either name (see `Pi05::from_var_builder`); with
+        // neither, say so rather than name only one of them as missing.
+        let has = |name: &str| tensors.contains_key(&format!("{name_prefix}{name}"));
+        if !has(EMBED_TOKENS) && !has(LM_HEAD) {
+            return Err(CheckpointError::NoEmbedding {
+                path: weights_path,
+                embed_tokens: format!("{name_prefix}{EMBED_TOKENS}"),
+                lm_head: format!("{name_prefix}{LM_HEAD}"),
+            });
+        }
         Ok(Self {
             dir: dir.to_path_buf(),
             config,

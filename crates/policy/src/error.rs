@@ -28,6 +28,12 @@ pub enum CheckpointError {
     PeftAdapter { dir: PathBuf },
     #[error("{path}: no π0.5 tensors (expected names starting with `model.paligemma_with_expert.` or `paligemma_with_expert.`)")]
     NotPi05 { path: PathBuf },
+    #[error("{path}: no token embedding: neither `{embed_tokens}` nor the tied `{lm_head}` is in the file; the checkpoint is incomplete (re-download or re-export it)")]
+    NoEmbedding {
+        path: PathBuf,
+        embed_tokens: String,
+        lm_head: String,
+    },
     #[error("{path}: missing tensor `{tensor}`")]
     MissingTensor { path: PathBuf, tensor: String },
     #[error("{path}: tensor `{tensor}` has shape {actual:?}, expected {expected:?}")]

@@ -232,3 +232,20 @@ fn sharded_checkpoint_loads_and_reports_missing_shard_tensors_against_the_index(
     let message = load_error(dir.path());
     assert!(message.contains("a.safetensors"), "{message}");
 }
+
+#[test]
+fn a_checkpoint_with_neither_embedding_name_says_both() {
+    let (_tmp, dir) = edited_checkpoint(|name, d, s, b| {
+        (!name.ends_with("embed_tokens.weight") && !name.ends_with("lm_head.weight"))
+            .then_some((d, s, b))
+    });
+    let message = Pi05::load(&dir, Precision::F32, &Device::Cpu)
+        .err()
+        .expect("no embedding must fail")
+        .to_string();
+    assert!(
+        message.contains("embed_tokens.weight") && message.contains("lm_head.weight"),
+        "{message}"
+    );
+    assert_eq!(message.lines().count(), 1, "{message}");
+}
