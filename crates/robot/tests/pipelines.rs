@@ -168,8 +168,7 @@ fn relative_actions_need_the_state() {
     };
     let err = policy
         .predict_chunk(&observation, &ChunkRequest::PLAIN, None)
-        .err()
-        .expect("no state")
+        .expect_err("no state")
         .to_string();
     assert!(err.contains("relative to the robot state"), "{err}");
 }
