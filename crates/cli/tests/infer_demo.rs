@@ -240,3 +240,40 @@ fn hub_cache_missing_the_weights_is_not_a_checkpoint() {
         "{stderr}"
     );
 }
+
+/// The README's first command: the trained push-v3 policy on its committed simulator frame.
+#[test]
+fn readme_quick_start_runs_the_trained_policy() {
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../weights/mw-push-v3-s3");
+    let example: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(model.join("example.json")).unwrap())
+            .unwrap();
+    let state: Vec<String> = example["state"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.to_string())
+        .collect();
+    let state = format!("--state={}", state.join(","));
+    let image = model.join("example.png");
+    let (code, stdout, stderr) = vla_env(
+        &[
+            "infer",
+            "--model",
+            model.to_str().unwrap(),
+            "--image",
+            image.to_str().unwrap(),
+            "--prompt",
+            example["prompt"].as_str().unwrap(),
+            &state,
+            "--json",
+        ],
+        &[],
+    );
+    assert_eq!(code, Some(0), "{stderr}");
+    let json: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let actions = json_actions(&json);
+    assert_eq!((actions.len(), actions[0].len()), (16, 4), "chunk 16 × 4");
+    let h = json["horizon"].as_u64().unwrap();
+    assert!((1..=16).contains(&h), "{h}");
+}
