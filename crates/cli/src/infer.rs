@@ -46,7 +46,7 @@ pub struct InferArgs {
     /// Denoising steps whose attention to capture: all, none, or e.g. 0,2,9.
     #[arg(long, default_value = "none")]
     capture_steps: StepSelection,
-    /// autohorizon | static:E | random[:SEED] | action-trigger:T | uncertainty:T[:K]
+    /// autohorizon[:Q:TAU[:STEP]] | static:E | random[:SEED] | action-trigger:T | uncertainty:T[:K]
     #[arg(long, default_value = "autohorizon")]
     strategy: Strategy,
     /// Seed of the flow-matching noise.

@@ -25,7 +25,7 @@ pub struct ServeArgs {
     /// Port; 0 picks a free one (printed in the `listening on` line).
     #[arg(long, default_value_t = vla_server::DEFAULT_PORT)]
     port: u16,
-    /// autohorizon | static:E | random[:SEED] | action-trigger:T | uncertainty:T[:K]
+    /// autohorizon[:Q:TAU[:STEP]] | static:E | random[:SEED] | action-trigger:T | uncertainty:T[:K]
     #[arg(long, default_value = "autohorizon")]
     strategy: Strategy,
     #[command(flatten)]

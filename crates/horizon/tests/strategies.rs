@@ -5,8 +5,8 @@ mod common;
 use std::collections::BTreeSet;
 
 use autohorizon::{
-    ActionTrigger, Attention, AutoHorizon, ChunkRequest, HorizonError, HorizonStrategy,
-    PredictedChunk, RandomHorizon, StaticHorizon, Strategy, UncertaintyProxy,
+    ActionTrigger, Attention, AutoHorizon, AutoHorizonConfig, ChunkRequest, HorizonError,
+    HorizonStrategy, PredictedChunk, RandomHorizon, StaticHorizon, Strategy, UncertaintyProxy,
 };
 
 /// p = 5, d = 1 chunk whose action i is `10 + i`.
@@ -258,9 +258,19 @@ fn strategies_parse_from_cli_strings() {
         parse("uncertainty:0.3:8"),
         Strategy::UncertaintyProxy(UncertaintyProxy::new(0.3, 8).unwrap())
     );
+    let tuned = AutoHorizonConfig {
+        quantile: 0.8,
+        threshold: 0.25,
+        capture_step: 4,
+    };
+    assert_eq!(
+        parse("autohorizon:0.8:0.25:4"),
+        Strategy::AutoHorizon(AutoHorizon::new(tuned).unwrap())
+    );
     // Display gives back a string that parses to the same strategy.
     for s in [
         "autohorizon",
+        "autohorizon:0.8:0.25:4",
         "static:7",
         "random:99",
         "action-trigger:0.05",
@@ -285,7 +295,10 @@ fn bad_strategy_strings_name_the_bad_part_on_one_line() {
         ("uncertainty:0.1:1", "`1`"),
         ("uncertainty:zz", "`zz`"),
         ("uncertainty:0.1:4:5", "takes 1 or 2 argument"),
-        ("autohorizon:3", "takes 0 argument"),
+        ("autohorizon:3", "takes 0 or 2 or 3 argument"),
+        ("autohorizon:1.5:0.3", "1.5"),
+        ("autohorizon:0.9:x", "`x`"),
+        ("autohorizon:0.9:0.3:two", "`two`"),
         ("banana", "unknown strategy `banana`"),
     ];
     for (input, needle) in cases {

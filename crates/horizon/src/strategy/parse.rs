@@ -4,6 +4,7 @@
 use std::fmt;
 use std::str::FromStr;
 
+use crate::alg::AutoHorizonConfig;
 use crate::error::HorizonError;
 use crate::strategy::autohorizon::AutoHorizon;
 use crate::strategy::baselines::{ActionTrigger, RandomHorizon, StaticHorizon, UncertaintyProxy};
@@ -48,7 +49,18 @@ impl HorizonStrategy for Strategy {
 impl fmt::Display for Strategy {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Strategy::AutoHorizon(_) => write!(f, "autohorizon"),
+            Strategy::AutoHorizon(a) => {
+                let c = a.config();
+                if *c == AutoHorizonConfig::default() {
+                    write!(f, "autohorizon")
+                } else {
+                    write!(
+                        f,
+                        "autohorizon:{}:{}:{}",
+                        c.quantile, c.threshold, c.capture_step
+                    )
+                }
+            }
             Strategy::Static(s) => write!(f, "static:{}", s.horizon()),
             Strategy::Random(s) => write!(f, "random:{}", s.seed()),
             Strategy::ActionTrigger(s) => write!(f, "action-trigger:{}", s.threshold()),
@@ -68,7 +80,7 @@ pub struct ParseStrategyError {
 }
 
 const STRATEGY_FORMS: &str =
-    "expected autohorizon, static:E, random[:SEED], action-trigger:T or uncertainty:T[:K]";
+    "expected autohorizon[:Q:TAU[:STEP]], static:E, random[:SEED], action-trigger:T or uncertainty:T[:K]";
 
 impl FromStr for Strategy {
     type Err = ParseStrategyError;
@@ -106,8 +118,22 @@ impl FromStr for Strategy {
 
         match parts[0] {
             "autohorizon" => {
-                arity(&[1])?;
-                Ok(Strategy::AutoHorizon(AutoHorizon::default()))
+                arity(&[1, 3, 4])?;
+                let mut config = AutoHorizonConfig::default();
+                if parts.len() > 1 {
+                    config.quantile = threshold("AutoHorizon quantile q", parts[1])?;
+                    config.threshold = threshold("AutoHorizon plateau threshold tau", parts[2])?;
+                }
+                if let Some(text) = parts.get(3) {
+                    config.capture_step = text.parse::<usize>().map_err(|_| {
+                        fail(format!(
+                            "AutoHorizon capture step `{text}` is not a non-negative integer"
+                        ))
+                    })?;
+                }
+                AutoHorizon::new(config)
+                    .map(Strategy::AutoHorizon)
+                    .map_err(|e| fail(e.to_string()))
             }
             "static" => {
                 arity(&[2])?;
