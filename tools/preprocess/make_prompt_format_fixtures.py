@@ -68,15 +68,20 @@ def openpi_cases(openpi_file: Path, max_len: int):
         _max_len = max_len
         _tokenizer = sentencepiece.SentencePieceProcessor(model_file=str(FIX / "spm/bpe_paligemma.model"))
 
+    class Uncut(Tok):  # the same call without a length limit, to tell if it cut
+        _max_len = 10**6
+
     out = []
     for task, state in CASES:
         for with_state in (True, False):
             s = np.asarray(state, dtype=np.float32) if with_state else None
             tokens, mask = tokenize(Tok(), task, s)
+            full = int(np.sum(tokenize(Uncut(), task, s)[1]))
             out.append({
                 "producer": "openpi", "format": "pi05" if with_state else "task-only",
                 "task": task, "state": state, "max_len": max_len,
                 "tokens": [int(t) for t in tokens], "mask": [bool(m) for m in mask],
+                "truncated": full > max_len,
             })
     return out
 
@@ -111,11 +116,13 @@ def lerobot_044_cases(lerobot_dir: Path, max_len: int, max_state_dim: int):
         prompt = Step()(tr)[TransitionKey.COMPLEMENTARY_DATA]["task"][0]
         enc = tok(prompt, max_length=max_len, truncation=True, padding="max_length",
                   padding_side="right", return_tensors="pt")
+        full = len(tok(prompt)["input_ids"])
         out.append({
             "producer": "lerobot-0.4", "format": "pi05-padded-state", "max_state_dim": max_state_dim,
             "task": task, "state": state, "max_len": max_len, "full_prompt": prompt,
             "tokens": enc["input_ids"][0].tolist(),
             "mask": enc["attention_mask"][0].to(torch.bool).tolist(),
+            "truncated": full > max_len,
         })
     return out
 

@@ -99,6 +99,14 @@ def tiny_policy(config: PI05Config, seed: int, arch: dict = TINY_ARCHITECTURE):
     return policy
 
 
+def test_tokenizer():
+    """The small Gemma-like test tokenizer, as lerobot's TokenizerProcessorStep would load PaliGemma's."""
+    from transformers import PreTrainedTokenizerFast
+
+    return PreTrainedTokenizerFast(tokenizer_file=str(PRE_FIX / "tokenizer.json"), pad_token="<pad>",
+                                   bos_token="<bos>", eos_token="<eos>", unk_token="<unk>")
+
+
 def stats_for(dim: int, seed: int, scale: float) -> dict:
     rng = np.random.default_rng(seed)
     q01 = rng.uniform(-2, 0, dim) * scale
@@ -108,8 +116,6 @@ def stats_for(dim: int, seed: int, scale: float) -> dict:
 
 
 def lerobot_pipeline(out: Path):
-    from transformers import PreTrainedTokenizerFast
-
     ckpt = out / "checkpoint"
     if out.exists():
         shutil.rmtree(out)
@@ -132,8 +138,7 @@ def lerobot_pipeline(out: Path):
     policy = tiny_policy(config, seed=11)
     dataset_stats = {"observation.state": stats_for(6, 1, 1.0), "action": stats_for(len(names), 2, 0.5)}
     dataset_stats = {k: {s: torch.tensor(v, dtype=torch.float32) for s, v in d.items()} for k, d in dataset_stats.items()}
-    tok = PreTrainedTokenizerFast(tokenizer_file=str(PRE_FIX / "tokenizer.json"), pad_token="<pad>",
-                                  bos_token="<bos>", eos_token="<eos>", unk_token="<unk>")
+    tok = test_tokenizer()
     # lerobot loads google/paligemma-3b-pt-224 from the hub here; hand it the test tokenizer.
     with mock.patch("transformers.AutoTokenizer.from_pretrained", return_value=tok):
         pre, post = make_pi05_pre_post_processors(config, dataset_stats)
@@ -172,8 +177,6 @@ def pi05_base_layout(out: Path, mixed_bf16: bool = False):
     f32), `model.` names; the reference then runs lerobot in float32 on those same values."""
     from lerobot.policies.pi05.modeling_pi05 import PI05Policy
     from lerobot.processor import PolicyProcessorPipeline
-    from transformers import PreTrainedTokenizerFast
-
     ckpt = out / "checkpoint"
     if out.exists():
         shutil.rmtree(out)
@@ -188,8 +191,7 @@ def pi05_base_layout(out: Path, mixed_bf16: bool = False):
     policy = tiny_policy(config, seed=14 if mixed_bf16 else 13)
     if mixed_bf16:
         policy.model.paligemma_with_expert.to_bfloat16_for_selected_params("bfloat16")
-    tok = PreTrainedTokenizerFast(tokenizer_file=str(PRE_FIX / "tokenizer.json"), pad_token="<pad>",
-                                  bos_token="<bos>", eos_token="<eos>", unk_token="<unk>")
+    tok = test_tokenizer()
     with mock.patch("transformers.AutoTokenizer.from_pretrained", return_value=tok):
         pre, post = make_pi05_pre_post_processors(config, None)
     policy.save_pretrained(ckpt)

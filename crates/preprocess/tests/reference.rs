@@ -217,20 +217,7 @@ fn prompt_formats_match_their_producers() {
             .with_format(format, max_state_dim);
         let task = c["task"].as_str().unwrap();
         let got = tok.encode(task, &f32s(&c["state"])).unwrap();
-        let want: Vec<i64> = c["tokens"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_i64().unwrap())
-            .collect();
-        let mask: Vec<bool> = c["mask"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_bool().unwrap())
-            .collect();
-        assert_eq!(got.tokens, want, "{format:?} {task:?}");
-        assert_eq!(got.mask, mask, "{format:?} {task:?}");
+        common::assert_tokenized_as(&got, c, &format!("{format:?} {task}"));
         seen.insert(format!("{format:?}"));
     }
     assert_eq!(seen.len(), 3, "every format is covered: {seen:?}");

@@ -13,12 +13,22 @@ use crate::error::Result;
 
 #[derive(Deserialize)]
 pub(super) struct ProcessorFile {
-    pub(super) steps: Vec<ProcessorStep>,
+    steps: Vec<ProcessorStep>,
+}
+
+impl ProcessorFile {
+    /// The first step registered as `registry_name`, with its index (for error paths).
+    pub(super) fn step(&self, registry_name: &str) -> Option<(usize, &ProcessorStep)> {
+        self.steps
+            .iter()
+            .enumerate()
+            .find(|(_, s)| s.registry_name.as_deref() == Some(registry_name))
+    }
 }
 
 #[derive(Deserialize)]
 pub(super) struct ProcessorStep {
-    pub(super) registry_name: Option<String>,
+    registry_name: Option<String>,
     /// Each reader parses the configs of its own steps; others may hold anything.
     pub(super) config: Option<serde_json::Value>,
     state_file: Option<String>,
@@ -50,12 +60,7 @@ pub(super) fn load_feature(
     preferred_key: &str,
 ) -> Result<Option<FeatureStats>> {
     let file: ProcessorFile = read_json(config_path)?;
-    let Some((index, step)) = file
-        .steps
-        .iter()
-        .enumerate()
-        .find(|(_, s)| s.registry_name.as_deref() == Some(registry_name))
-    else {
+    let Some((index, step)) = file.step(registry_name) else {
         return Ok(None);
     };
     let config = step

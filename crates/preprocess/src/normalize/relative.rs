@@ -42,12 +42,7 @@ fn step_config<T: serde::de::DeserializeOwned>(path: &Path, name: &str) -> Resul
         return Ok(None);
     }
     let file: ProcessorFile = read_json(path)?;
-    let Some((index, step)) = file
-        .steps
-        .iter()
-        .enumerate()
-        .find(|(_, s)| s.registry_name.as_deref() == Some(name))
-    else {
+    let Some((index, step)) = file.step(name) else {
         return Ok(None);
     };
     let config = step.config.clone().unwrap_or_default();
