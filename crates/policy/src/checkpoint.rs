@@ -1,6 +1,9 @@
-//! A π0.5 checkpoint directory: `config.json` plus `model.safetensors`, or shards listed in
+//! A checkpoint directory: `config.json` plus `model.safetensors`, or shards listed in
 //! `model.safetensors.index.json`. Files are memory-mapped; tensors are checked for name,
 //! shape and dtype as the model asks for them, and every failure names the file and tensor.
+//!
+//! [`Weights`] is the tensor files alone, for any model family ([`NameScheme`] says how its
+//! names look); [`Checkpoint`] is a π0.5 checkpoint: its config and its weights.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -30,14 +33,27 @@ struct MappedFile {
     mmap: Mmap,
 }
 
-/// The names lerobot writes start with `model.`; openpi's PyTorch conversion drops it.
-const LEROBOT_PREFIX: &str = "model.";
-const POLICY_ROOT: &str = "paligemma_with_expert.";
+/// How one model family's tensor names look in the files: the model asks for names that start
+/// with `root`, and a producer may have put one of `prefixes` in front of all of them.
+#[derive(Debug, Clone, Copy)]
+pub struct NameScheme {
+    /// The family's name, for the error when no tensor matches.
+    pub model: &'static str,
+    pub root: &'static str,
+    /// Tried in order; the first with a tensor named `prefix + root…` is used.
+    pub prefixes: &'static [&'static str],
+}
 
+/// π0.5: lerobot writes `model.` in front of every name; openpi's PyTorch conversion drops it.
+pub const PI05_NAMES: NameScheme = NameScheme {
+    model: "π0.5",
+    root: "paligemma_with_expert.",
+    prefixes: &["model.", ""],
+};
+
+/// The tensor files of a checkpoint directory, memory-mapped, with the name prefix found.
 #[derive(Debug)]
-pub struct Checkpoint {
-    dir: PathBuf,
-    config: ModelConfig,
+pub struct Weights {
     files: Vec<MappedFile>,
     tensors: HashMap<String, TensorEntry>,
     /// Prefix to put in front of the engine's names to find them in the files.
@@ -46,18 +62,67 @@ pub struct Checkpoint {
     weights_path: PathBuf,
 }
 
+#[derive(Debug)]
+pub struct Checkpoint {
+    dir: PathBuf,
+    config: ModelConfig,
+    weights: Arc<Weights>,
+}
+
+/// A missing directory, as the error every loader reports.
+pub fn require_dir(dir: &Path) -> Result<(), CheckpointError> {
+    if dir.is_dir() {
+        return Ok(());
+    }
+    Err(CheckpointError::Io {
+        path: dir.to_path_buf(),
+        source: std::io::Error::new(
+            std::io::ErrorKind::NotFound,
+            "checkpoint directory not found",
+        ),
+    })
+}
+
 impl Checkpoint {
     pub fn open(dir: &Path) -> Result<Self, CheckpointError> {
-        if !dir.is_dir() {
-            return Err(CheckpointError::Io {
-                path: dir.to_path_buf(),
-                source: std::io::Error::new(
-                    std::io::ErrorKind::NotFound,
-                    "checkpoint directory not found",
-                ),
-            });
-        }
+        require_dir(dir)?;
         let config = ModelConfig::from_file(&dir.join("config.json"))?;
+        let weights = Arc::new(Weights::open(dir, &PI05_NAMES)?);
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            config,
+            weights,
+        })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// Total bytes of the tensor data in the mapped files.
+    pub fn weight_bytes(&self) -> usize {
+        self.weights.weight_bytes()
+    }
+
+    /// A `VarBuilder` over the checkpoint that converts tensors to `dtype` on `device`.
+    /// Errors raised through it are kept, typed, in the returned [`LoadErrors`].
+    pub fn var_builder(
+        self: &Arc<Self>,
+        dtype: DType,
+        device: &Device,
+    ) -> (VarBuilder<'static>, LoadErrors) {
+        self.weights.var_builder(dtype, device)
+    }
+}
+
+impl Weights {
+    /// Maps `dir`'s `model.safetensors` or the shards its index lists; fails unless some
+    /// tensor's name fits `scheme`.
+    pub fn open(dir: &Path, scheme: &NameScheme) -> Result<Self, CheckpointError> {
         let (weights_path, shard_paths) = weight_files(dir)?;
         let mut files = Vec::with_capacity(shard_paths.len());
         let mut tensors = HashMap::new();
@@ -85,19 +150,24 @@ impl Checkpoint {
             }
             files.push(file);
         }
-        let name_prefix = if tensors
-            .keys()
-            .any(|k| k.starts_with("model.paligemma_with_expert."))
-        {
-            LEROBOT_PREFIX
-        } else if tensors.keys().any(|k| k.starts_with(POLICY_ROOT)) {
-            ""
-        } else {
-            return Err(CheckpointError::NotPi05 { path: weights_path });
+        let found = scheme.prefixes.iter().find(|prefix| {
+            let start = format!("{prefix}{}", scheme.root);
+            tensors.keys().any(|k| k.starts_with(&start))
+        });
+        let Some(&name_prefix) = found else {
+            let expected = scheme
+                .prefixes
+                .iter()
+                .map(|prefix| format!("`{prefix}{}`", scheme.root))
+                .collect::<Vec<_>>()
+                .join(" or ");
+            return Err(CheckpointError::NotTheModel {
+                path: weights_path,
+                model: scheme.model,
+                expected,
+            });
         };
         Ok(Self {
-            dir: dir.to_path_buf(),
-            config,
             files,
             tensors,
             name_prefix,
@@ -105,20 +175,17 @@ impl Checkpoint {
         })
     }
 
-    pub fn dir(&self) -> &Path {
-        &self.dir
-    }
-
-    pub fn config(&self) -> &ModelConfig {
-        &self.config
-    }
-
     /// Total bytes of the tensor data in the mapped files.
     pub fn weight_bytes(&self) -> usize {
         self.tensors.values().map(|t| t.range.len()).sum()
     }
 
-    /// A `VarBuilder` over the checkpoint that converts tensors to `dtype` on `device`.
+    /// The prefix found in front of the model's names (`""` when there is none).
+    pub fn name_prefix(&self) -> &'static str {
+        self.name_prefix
+    }
+
+    /// A `VarBuilder` over the files that converts tensors to `dtype` on `device`.
     /// Errors raised through it are kept, typed, in the returned [`LoadErrors`].
     pub fn var_builder(
         self: &Arc<Self>,
@@ -127,7 +194,7 @@ impl Checkpoint {
     ) -> (VarBuilder<'static>, LoadErrors) {
         let errors = LoadErrors::default();
         let backend = Backend {
-            checkpoint: Arc::clone(self),
+            weights: Arc::clone(self),
             errors: errors.clone(),
         };
         (
@@ -330,7 +397,7 @@ impl LoadErrors {
 }
 
 struct Backend {
-    checkpoint: Arc<Checkpoint>,
+    weights: Arc<Weights>,
     errors: LoadErrors,
 }
 
@@ -343,18 +410,18 @@ impl SimpleBackend for Backend {
         dtype: DType,
         dev: &Device,
     ) -> candle_core::Result<Tensor> {
-        self.checkpoint
+        self.weights
             .load(name, &s, dtype, dev)
             .map_err(|e| self.errors.record(e))
     }
 
     fn get_unchecked(&self, name: &str, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
-        let full = format!("{}{}", self.checkpoint.name_prefix, name);
-        let shape = match self.checkpoint.tensors.get(&full) {
+        let full = format!("{}{}", self.weights.name_prefix, name);
+        let shape = match self.weights.tensors.get(&full) {
             Some(entry) => Shape::from_dims(&entry.shape),
             None => {
                 return Err(self.errors.record(CheckpointError::MissingTensor {
-                    path: self.checkpoint.weights_path.clone(),
+                    path: self.weights.weights_path.clone(),
                     tensor: full,
                 }))
             }
@@ -363,8 +430,8 @@ impl SimpleBackend for Backend {
     }
 
     fn contains_tensor(&self, name: &str) -> bool {
-        self.checkpoint
+        self.weights
             .tensors
-            .contains_key(&format!("{}{}", self.checkpoint.name_prefix, name))
+            .contains_key(&format!("{}{}", self.weights.name_prefix, name))
     }
 }

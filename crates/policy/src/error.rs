@@ -22,8 +22,12 @@ pub enum CheckpointError {
     },
     #[error("{dir}: no model.safetensors or model.safetensors.index.json")]
     NoWeights { dir: PathBuf },
-    #[error("{path}: no π0.5 tensors (expected names starting with `model.paligemma_with_expert.` or `paligemma_with_expert.`)")]
-    NotPi05 { path: PathBuf },
+    #[error("{path}: no {model} tensors (expected names starting with {expected})")]
+    NotTheModel {
+        path: PathBuf,
+        model: &'static str,
+        expected: String,
+    },
     #[error("{path}: missing tensor `{tensor}`")]
     MissingTensor { path: PathBuf, tensor: String },
     #[error("{path}: tensor `{tensor}` has shape {actual:?}, expected {expected:?}")]

@@ -338,11 +338,13 @@ def groot_config_dict(eagle_config: dict) -> dict:
 
 
 @torch.no_grad()
-def randomize_(model: torch.nn.Module, seed: int, qk_gain: float) -> dict:
+def randomize_(model: torch.nn.Module, seed: int, qk_gain: float, other_qk_gain: float) -> dict:
     """Every parameter drawn anew (lerobot/diffusers zero-initialise some, e.g. the category biases).
 
-    Matrices N(0, 1/fan_in) — q/k projections (and the DiT's to_q/to_k) with gain `qk_gain` so
-    attention is far from uniform; embodiment-specific W (E, in, out) N(0, 1/in); biases N(0, 0.1²);
+    Matrices N(0, 1/fan_in) — the DiT's to_q/to_k with gain `qk_gain` so the attention that is
+    captured is far from uniform, the other q/k projections (SigLIP, Qwen3, VL self-attention) with
+    `other_qk_gain`: sharp attention there only makes the reference itself ill-conditioned in f32
+    (it moves the DiT's input by more than f32 rounding can be told apart from); embodiment-specific W (E, in, out) N(0, 1/in); biases N(0, 0.1²);
     norm weights 1 + N(0, 0.2²) (Qwen3's RMSNorm multiplies by w, LayerNorm by its weight); LayerNorm
     biases N(0, 0.1²); token embedding and the learned position / future tokens N(0, 1)."""
     g = torch.Generator().manual_seed(seed)
@@ -364,7 +366,8 @@ def randomize_(model: torch.nn.Module, seed: int, qk_gain: float) -> dict:
         else:
             fan_in = p[0].numel()
             qk = any(s in name for s in (".q_proj.", ".k_proj.", ".to_q.", ".to_k."))
-            gain = qk_gain if qk else 1.0
+            in_dit = name.startswith("action_head.model.")
+            gain = (qk_gain if in_dit else other_qk_gain) if qk else 1.0
             p.normal_(0.0, gain / math.sqrt(fan_in), generator=g)
             kind = "matrix"
         stats[kind] = stats.get(kind, 0) + 1
@@ -499,6 +502,10 @@ def lerobot_policy_config():
         chunk_size=HORIZON,
         n_action_steps=HORIZON,
         embodiment_tag=EMBODIMENT_TAG,
+        # A LeRobot checkpoint stores only the policy settings; the sizes come from the base
+        # model. Here that is the Isaac-layout copy beside it (lerobot resolves a path that is
+        # not a hub id as a local directory).
+        base_model_path="../isaac",
         use_bf16=False,
         device="cpu",
         push_to_hub=False,
@@ -565,7 +572,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--qk-gain", type=float, default=2.0)
+    ap.add_argument("--qk-gain", type=float, default=2.0, help="gain of the DiT's q/k projections")
+    ap.add_argument("--other-qk-gain", type=float, default=1.0, help="gain of every other q/k projection")
     args = ap.parse_args(argv)
     torch.manual_seed(args.seed)
     torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
@@ -583,7 +591,7 @@ def main(argv=None) -> int:
 
     # 2. The model through lerobot's classes, every weight random.
     model = build_model(eagle_config, out)
-    stats = randomize_(model, args.seed, args.qk_gain)
+    stats = randomize_(model, args.seed, args.qk_gain, args.other_qk_gain)
 
     # 3. Both checkpoint layouts; the reference runs on weights read back from the Isaac one.
     save_isaac(model, out / "isaac")
@@ -680,6 +688,7 @@ def main(argv=None) -> int:
     meta = {
         "seed": args.seed,
         "qk_gain": args.qk_gain,
+        "other_qk_gain": args.other_qk_gain,
         "command": " ".join([Path(sys.argv[0]).name] + (argv if argv is not None else sys.argv[1:])),
         "versions": {p: md.version(p) for p in ["lerobot", "torch", "transformers", "diffusers"]},
         "task": TASK,

@@ -81,7 +81,7 @@ fn contiguous<'a>(tensors: impl Iterator<Item = &'a Tensor>) -> Result<Vec<Tenso
 mod tests {
     use candle_core::{Device, Tensor};
 
-    use super::super::{attend_with_tensor_ops, KvBlock};
+    use super::super::{attend_causal, attend_with_tensor_ops, KvBlock};
 
     /// The in-place path on KvBlocks, as `attend` calls it.
     fn attend(
@@ -210,5 +210,26 @@ mod tests {
         assert!(err.to_string().contains("cannot share"), "{err}");
         let bad_edit = attend(&q, &[&block(1, 1, 5, 8, 2)], 1.0, |p| p.narrow(3, 0, 2));
         assert!(bad_edit.unwrap_err().to_string().contains("replaced"));
+    }
+
+    /// Causal attention: each query's output is plain attention over the keys up to its own
+    /// position alone (grouped heads, batch 2).
+    #[test]
+    fn causal_attention_reads_only_earlier_keys() {
+        let (batch, heads, kv_heads, len, d) = (2, 4, 2, 6, 8);
+        let q = rand(&[batch, heads, len, d], 7);
+        let own = block(batch, kv_heads, len, d, 9);
+        let causal = attend_causal(&q, &own, 0.4).unwrap();
+        for i in 0..len {
+            let prefix = KvBlock {
+                k: own.k.narrow(2, 0, i + 1).unwrap(),
+                v: own.v.narrow(2, 0, i + 1).unwrap(),
+            };
+            let qi = q.narrow(2, i, 1).unwrap();
+            let want = attend_with_tensor_ops(&qi, &[&prefix], 0.4, Ok).unwrap();
+            let got = causal.narrow(1, i, 1).unwrap();
+            assert!(max_diff(&got, &want) < 1e-6, "query {i}");
+        }
+        assert!(attend_causal(&q, &block(batch, kv_heads, len + 1, d, 3), 0.4).is_err());
     }
 }

@@ -71,6 +71,35 @@ pub fn attend_with_tensor_ops(
     q: &Tensor,
     blocks: &[&KvBlock],
     scale: f64,
+    edit_probs: impl FnMut(Tensor) -> Result<Tensor>,
+) -> Result<Tensor> {
+    attend_masked(q, blocks, scale, None, edit_probs)
+}
+
+/// Causal self-attention of a decoder-only language model: query `i` of `q` (B, heads, L, D)
+/// reads keys `0..=i` of `own` (B, kv_heads, L, D) — the masked keys get probability exactly 0,
+/// as `-inf` scores do in the reference. Returns (B, L, heads·D).
+pub fn attend_causal(q: &Tensor, own: &KvBlock, scale: f64) -> Result<Tensor> {
+    let len = q.dims()[2];
+    if own.len() != len {
+        candle_core::bail!(
+            "causal attention needs as many keys as queries, got {} and {len}",
+            own.len()
+        );
+    }
+    let mask: Vec<f32> = (0..len)
+        .flat_map(|i| (0..len).map(move |j| if j <= i { 0.0 } else { f32::NEG_INFINITY }))
+        .collect();
+    let mask = Tensor::from_vec(mask, (len, len), q.device())?.to_dtype(q.dtype())?;
+    attend_masked(q, &[own], scale, Some(&mask), Ok)
+}
+
+/// The tensor-op attention, with an additive (Lq, ΣT) score mask when one is given.
+fn attend_masked(
+    q: &Tensor,
+    blocks: &[&KvBlock],
+    scale: f64,
+    mask: Option<&Tensor>,
     mut edit_probs: impl FnMut(Tensor) -> Result<Tensor>,
 ) -> Result<Tensor> {
     let (b, heads, lq, d) = q.dims4()?;
@@ -91,8 +120,12 @@ pub fn attend_with_tensor_ops(
     }
     let scores = (Tensor::cat(&scores, 3)? * scale)?;
     let total_keys = scores.dims()[3];
+    let mut scores = scores.reshape((b, heads, lq, total_keys))?;
+    if let Some(mask) = mask {
+        scores = scores.broadcast_add(mask)?;
+    }
     let probs = candle_nn::ops::softmax_last_dim(&scores)?;
-    let probs = edit_probs(probs.reshape((b, heads, lq, total_keys))?)?;
+    let probs = edit_probs(probs)?;
 
     let mut out: Option<Tensor> = None;
     let mut offset = 0;
