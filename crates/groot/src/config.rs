@@ -467,3 +467,23 @@ impl EagleConfig {
         }
     }
 }
+
+/// lerobot 0.5.1's `GrootPackInputsStep.embodiment_mapping`: an embodiment tag → the index of
+/// its state encoder, action encoder and decoder (`new_embodiment` is the one fine-tunes train).
+pub const EMBODIMENT_TAGS: [(&str, usize); 6] = [
+    ("new_embodiment", 31),
+    ("oxe_droid", 17),
+    ("agibot_genie1", 26),
+    ("gr1", 24),
+    ("so100", 2),
+    ("unitree_g1", 3),
+];
+
+/// The embodiment id of `tag`, `None` for a tag lerobot does not know (lerobot then silently
+/// uses 0; callers should say so instead).
+pub fn embodiment_id(tag: &str) -> Option<usize> {
+    EMBODIMENT_TAGS
+        .iter()
+        .find(|(name, _)| *name == tag)
+        .map(|&(_, id)| id)
+}

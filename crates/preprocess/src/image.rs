@@ -120,11 +120,13 @@ fn bilinear_filter(x: f64) -> f64 {
     }
 }
 
-/// Per output pixel: first input index, tap count, fixed-point weights.
+/// Per output pixel: first input index, tap count, fixed-point weights with `precision`
+/// fraction bits.
 struct Coeffs {
     bounds: Vec<(usize, usize)>,
     ksize: usize,
     kk: Vec<i32>,
+    precision: u32,
 }
 
 /// `precompute_coeffs` + `normalize_coeffs_8bpc` for box (0, in_size), support 1.0.
@@ -162,23 +164,99 @@ fn precompute_coeffs(in_size: usize, out_size: usize) -> Coeffs {
         }
         bounds.push((xmin, n));
     }
-    Coeffs { bounds, ksize, kk }
+    Coeffs {
+        bounds,
+        ksize,
+        kk,
+        precision: PRECISION_BITS,
+    }
 }
 
-/// Pillow `clip8`: drop the fixed-point fraction, clamp to 0..=255.
-fn clip8(v: i64) -> u8 {
-    (v >> PRECISION_BITS).clamp(0, 255) as u8
+/// Keys' cubic convolution with a = −0.5, the filter of PIL's BICUBIC and of torch's
+/// antialiased bicubic.
+fn bicubic_filter(x: f64) -> f64 {
+    const A: f64 = -0.5;
+    let x = x.abs();
+    if x < 1.0 {
+        ((A + 2.0) * x - (A + 3.0)) * x * x + 1.0
+    } else if x < 2.0 {
+        (((x - 5.0) * x + 8.0) * x - 4.0) * A
+    } else {
+        0.0
+    }
+}
+
+/// The weights of torch's uint8 `interpolate(mode="bicubic", antialias=True)` along one axis
+/// (`_compute_index_ranges_int16_weights`): PIL's footprint, but int16 weights whose fraction
+/// bits are the most that keep the largest weight below 2¹⁵.
+#[allow(clippy::needless_range_loop)] // mirrors the C++ loops index for index
+fn torch_bicubic_aa_coeffs(in_size: usize, out_size: usize) -> Coeffs {
+    let scale = in_size as f64 / out_size as f64;
+    let support = if scale >= 1.0 { 2.0 * scale } else { 2.0 };
+    let invscale = if scale >= 1.0 { 1.0 / scale } else { 1.0 };
+    let ksize = support.ceil() as usize * 2 + 1;
+    let mut bounds = Vec::with_capacity(out_size);
+    let mut weights = vec![0f64; out_size * ksize];
+    let mut w_max = 0f64;
+    for i in 0..out_size {
+        let center = scale * (i as f64 + 0.5);
+        let xmin = ((center - support + 0.5) as i64).max(0);
+        let xsize = (((center + support + 0.5) as i64).min(in_size as i64) - xmin)
+            .clamp(0, ksize as i64) as usize;
+        let w = &mut weights[i * ksize..i * ksize + xsize];
+        let mut total = 0.0;
+        for j in 0..xsize {
+            w[j] = bicubic_filter((j as f64 + xmin as f64 - center + 0.5) * invscale);
+            total += w[j];
+        }
+        if total != 0.0 {
+            for v in w.iter_mut() {
+                *v /= total;
+                w_max = w_max.max(*v);
+            }
+        }
+        bounds.push((xmin as usize, xsize));
+    }
+    let mut precision = 0u32;
+    while precision < 22 && ((0.5 + w_max * (1u64 << (precision + 1)) as f64) as i64) < (1 << 15) {
+        precision += 1;
+    }
+    let kk = weights
+        .iter()
+        .map(|&w| {
+            let v = w * (1u64 << precision) as f64;
+            if v < 0.0 {
+                (-0.5 + v) as i32
+            } else {
+                (0.5 + v) as i32
+            }
+        })
+        .collect();
+    Coeffs {
+        bounds,
+        ksize,
+        kk,
+        precision,
+    }
+}
+
+/// Drop the fixed-point fraction, clamp to 0..=255 (Pillow's `clip8`, torch's saturating pack).
+fn clip8(v: i64, precision: u32) -> u8 {
+    (v >> precision).clamp(0, 255) as u8
 }
 
 fn resample_horizontal(src: &RgbImage, out_w: usize) -> RgbImage {
-    let c = precompute_coeffs(src.width, out_w);
+    resample_horizontal_with(src, &precompute_coeffs(src.width, out_w), out_w)
+}
+
+fn resample_horizontal_with(src: &RgbImage, c: &Coeffs, out_w: usize) -> RgbImage {
     let mut out = vec![0u8; src.height * out_w * 3];
     for y in 0..src.height {
         let row = &src.data[y * src.width * 3..(y + 1) * src.width * 3];
         for xx in 0..out_w {
             let (xmin, n) = c.bounds[xx];
             let k = &c.kk[xx * c.ksize..xx * c.ksize + n];
-            let mut ss = [1i64 << (PRECISION_BITS - 1); 3];
+            let mut ss = [1i64 << (c.precision - 1); 3];
             for (x, &w) in k.iter().enumerate() {
                 let p = &row[(xmin + x) * 3..(xmin + x) * 3 + 3];
                 for ch in 0..3 {
@@ -186,7 +264,7 @@ fn resample_horizontal(src: &RgbImage, out_w: usize) -> RgbImage {
                 }
             }
             for ch in 0..3 {
-                out[(y * out_w + xx) * 3 + ch] = clip8(ss[ch]);
+                out[(y * out_w + xx) * 3 + ch] = clip8(ss[ch], c.precision);
             }
         }
     }
@@ -198,14 +276,17 @@ fn resample_horizontal(src: &RgbImage, out_w: usize) -> RgbImage {
 }
 
 fn resample_vertical(src: &RgbImage, out_h: usize) -> RgbImage {
-    let c = precompute_coeffs(src.height, out_h);
+    resample_vertical_with(src, &precompute_coeffs(src.height, out_h), out_h)
+}
+
+fn resample_vertical_with(src: &RgbImage, c: &Coeffs, out_h: usize) -> RgbImage {
     let w = src.width;
     let mut out = vec![0u8; out_h * w * 3];
     for yy in 0..out_h {
         let (ymin, n) = c.bounds[yy];
         let k = &c.kk[yy * c.ksize..yy * c.ksize + n];
         for x in 0..w {
-            let mut ss = [1i64 << (PRECISION_BITS - 1); 3];
+            let mut ss = [1i64 << (c.precision - 1); 3];
             for (y, &wt) in k.iter().enumerate() {
                 let p = &src.data[((ymin + y) * w + x) * 3..((ymin + y) * w + x) * 3 + 3];
                 for ch in 0..3 {
@@ -213,7 +294,7 @@ fn resample_vertical(src: &RgbImage, out_h: usize) -> RgbImage {
                 }
             }
             for ch in 0..3 {
-                out[(yy * w + x) * 3 + ch] = clip8(ss[ch]);
+                out[(yy * w + x) * 3 + ch] = clip8(ss[ch], c.precision);
             }
         }
     }
@@ -277,6 +358,23 @@ pub fn pil_resize_bilinear_with(
         if out_w != img.width {
             img = resample_horizontal(&img, out_w);
         }
+    }
+    img
+}
+
+/// torchvision `F.resize(img, (out_h, out_w), BICUBIC, antialias=True)` on a uint8 image, as
+/// the Eagle 2.5 image processor of GR00T N1.5 calls it: torch's native uint8 kernel,
+/// horizontal pass first, each pass rounding to u8 and only run when that axis changes size.
+/// Sizes must be >= 1.
+pub fn torch_resize_bicubic_aa(src: &RgbImage, out_w: usize, out_h: usize) -> RgbImage {
+    let mut img = src.clone();
+    if out_w != img.width {
+        let c = torch_bicubic_aa_coeffs(img.width, out_w);
+        img = resample_horizontal_with(&img, &c, out_w);
+    }
+    if out_h != img.height {
+        let c = torch_bicubic_aa_coeffs(img.height, out_h);
+        img = resample_vertical_with(&img, &c, out_h);
     }
     img
 }

@@ -5,10 +5,13 @@
 //! * [`prompt`]: `Task: …, State: …;\nAction: ` prompt, HF tokenizer or
 //!   SentencePiece `.model` ([`sentencepiece`]), pad/truncate.
 //! * [`normalize`]: lerobot processor stats or openpi `norm_stats.json`.
+//! * [`eagle`]: GR00T N1.5's inputs (torchvision bicubic tiles, Eagle 2.5 chat prompt, Qwen2
+//!   tokenizer, GR00T min-max state).
 //!
 //! No tensor library: everything is plain `Vec<f32>` / `Vec<i64>` so any
 //! backend can take the buffers.
 
+pub mod eagle;
 pub mod error;
 pub mod image;
 pub mod normalize;
@@ -18,7 +21,8 @@ pub mod sentencepiece;
 pub use error::{PreprocessError, Result, Warning};
 pub use image::{
     decode_image, load_image, pil_resize_bilinear, pil_resize_bilinear_with, resize_with_pad,
-    resize_with_pad_with, to_model_image, ImagePreprocessor, ModelImage, PilVersion, RgbImage,
+    resize_with_pad_with, to_model_image, torch_resize_bicubic_aa, ImagePreprocessor, ModelImage,
+    PilVersion, RgbImage,
 };
 pub use normalize::{NormMode, Normalizer};
 pub use prompt::{discretize_state, format_prompt, PromptTokenizer, Tokenized};
