@@ -60,26 +60,53 @@ impl GemmaConfig {
     }
 }
 
-/// GeGLU feed-forward: `down(gelu_tanh(gate(x)) · up(x))`.
+/// The activation of a gated feed-forward's gate branch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GateActivation {
+    /// GeGLU (Gemma): `gelu_tanh(gate)`.
+    GeluTanh,
+    /// SwiGLU (Qwen, Llama): `silu(gate)`.
+    Silu,
+}
+
+/// Gated feed-forward without biases: `down(act(gate(x)) · up(x))` (`…mlp.gate_proj`,
+/// `up_proj`, `down_proj`).
 #[derive(Debug, Clone)]
-struct Mlp {
+pub struct GatedMlp {
     gate_proj: Linear,
     up_proj: Linear,
     down_proj: Linear,
+    activation: GateActivation,
 }
 
-impl Mlp {
-    fn load(cfg: &GemmaConfig, vb: VarBuilder) -> Result<Self> {
+impl GatedMlp {
+    pub fn load(
+        width: usize,
+        mlp_dim: usize,
+        activation: GateActivation,
+        vb: VarBuilder,
+    ) -> Result<Self> {
         Ok(Self {
-            gate_proj: Linear::load_no_bias(cfg.width, cfg.mlp_dim, vb.pp("gate_proj"))?,
-            up_proj: Linear::load_no_bias(cfg.width, cfg.mlp_dim, vb.pp("up_proj"))?,
-            down_proj: Linear::load_no_bias(cfg.mlp_dim, cfg.width, vb.pp("down_proj"))?,
+            gate_proj: Linear::load_no_bias(width, mlp_dim, vb.pp("gate_proj"))?,
+            up_proj: Linear::load_no_bias(width, mlp_dim, vb.pp("up_proj"))?,
+            down_proj: Linear::load_no_bias(mlp_dim, width, vb.pp("down_proj"))?,
+            activation,
         })
     }
 
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let hidden = gelu_tanh_mul(&self.gate_proj.forward(x)?, &self.up_proj.forward(x)?)?;
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (gate, up) = (self.gate_proj.forward(x)?, self.up_proj.forward(x)?);
+        let hidden = match self.activation {
+            GateActivation::GeluTanh => gelu_tanh_mul(&gate, &up)?,
+            GateActivation::Silu => (candle_nn::ops::silu(&gate)? * up)?,
+        };
         self.down_proj.forward(&hidden)
+    }
+
+    fn prepack_for_amx(&mut self) {
+        for linear in [&mut self.gate_proj, &mut self.up_proj, &mut self.down_proj] {
+            linear.prepack_for_amx();
+        }
     }
 }
 
@@ -142,7 +169,7 @@ pub struct DecoderLayer {
     input_layernorm: Norm,
     self_attn: SelfAttention,
     post_attention_layernorm: Norm,
-    mlp: Mlp,
+    mlp: GatedMlp,
 }
 
 impl DecoderLayer {
@@ -158,7 +185,12 @@ impl DecoderLayer {
             input_layernorm: norm("input_layernorm")?,
             self_attn: SelfAttention::load(cfg, vb.pp("self_attn"))?,
             post_attention_layernorm: norm("post_attention_layernorm")?,
-            mlp: Mlp::load(cfg, vb.pp("mlp"))?,
+            mlp: GatedMlp::load(
+                cfg.width,
+                cfg.mlp_dim,
+                GateActivation::GeluTanh,
+                vb.pp("mlp"),
+            )?,
         })
     }
 
@@ -219,18 +251,15 @@ impl Decoder {
     pub fn prepack_for_amx(&mut self) {
         for layer in &mut self.layers {
             let attn = &mut layer.self_attn;
-            let mlp = &mut layer.mlp;
             for linear in [
                 &mut attn.q_proj,
                 &mut attn.k_proj,
                 &mut attn.v_proj,
                 &mut attn.o_proj,
-                &mut mlp.gate_proj,
-                &mut mlp.up_proj,
-                &mut mlp.down_proj,
             ] {
                 linear.prepack_for_amx();
             }
+            layer.mlp.prepack_for_amx();
         }
     }
 

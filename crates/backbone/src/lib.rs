@@ -22,7 +22,7 @@ pub mod rope;
 pub mod siglip;
 
 pub use attention::{AttentionObserver, KvBlock, NoObserver};
-pub use gemma::{Decoder, DecoderLayer, GemmaConfig};
+pub use gemma::{Decoder, DecoderLayer, GateActivation, GatedMlp, GemmaConfig};
 pub use siglip::{SiglipConfig, VisionTower};
 
 /// The CPU kernel the linear layers run on this machine and the threads they use, for reports.

@@ -1,5 +1,6 @@
 //! Qwen3, the language model of Eagle 2.5: a causal decoder with grouped-query attention,
-//! RMSNorm on every head's queries and keys before the rotary embedding, and a SwiGLU MLP.
+//! RMSNorm on every head's queries and keys before the rotary embedding, and a SwiGLU MLP
+//! (the backbone's gated MLP with SiLU).
 //! GR00T keeps only its first `select_layer` layers and reads their output after the final norm.
 
 use candle_core::{DType, Module, Result, Tensor};
@@ -7,6 +8,7 @@ use candle_nn::{Embedding, RmsNorm, VarBuilder};
 use vla_backbone::attention::{attend_causal, KvBlock};
 use vla_backbone::linear::Linear;
 use vla_backbone::rope::Rope;
+use vla_backbone::{GateActivation, GatedMlp};
 
 use crate::config::Qwen3Config;
 
@@ -74,36 +76,12 @@ impl Attention {
     }
 }
 
-/// SwiGLU: `down(silu(gate(x)) · up(x))`.
-#[derive(Debug, Clone)]
-struct Mlp {
-    gate_proj: Linear,
-    up_proj: Linear,
-    down_proj: Linear,
-}
-
-impl Mlp {
-    fn load(cfg: &Qwen3Config, vb: VarBuilder) -> Result<Self> {
-        let (h, i) = (cfg.hidden_size, cfg.intermediate_size);
-        Ok(Self {
-            gate_proj: Linear::load_no_bias(h, i, vb.pp("gate_proj"))?,
-            up_proj: Linear::load_no_bias(h, i, vb.pp("up_proj"))?,
-            down_proj: Linear::load_no_bias(i, h, vb.pp("down_proj"))?,
-        })
-    }
-
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let gate = candle_nn::ops::silu(&self.gate_proj.forward(x)?)?;
-        self.down_proj.forward(&(gate * self.up_proj.forward(x)?)?)
-    }
-}
-
 #[derive(Debug, Clone)]
 struct DecoderLayer {
     input_layernorm: RmsNorm,
     self_attn: Attention,
     post_attention_layernorm: RmsNorm,
-    mlp: Mlp,
+    mlp: GatedMlp,
 }
 
 impl DecoderLayer {
@@ -113,7 +91,7 @@ impl DecoderLayer {
             input_layernorm: rms_norm(h, eps, vb.pp("input_layernorm"))?,
             self_attn: Attention::load(cfg, vb.pp("self_attn"))?,
             post_attention_layernorm: rms_norm(h, eps, vb.pp("post_attention_layernorm"))?,
-            mlp: Mlp::load(cfg, vb.pp("mlp"))?,
+            mlp: GatedMlp::load(h, cfg.intermediate_size, GateActivation::Silu, vb.pp("mlp"))?,
         })
     }
 

@@ -149,3 +149,28 @@ fn autohorizon_reads_the_action_self_attention() {
     assert_eq!(ours.forward, theirs.forward);
     assert_eq!(ours.backward, theirs.backward);
 }
+
+/// bf16 weights (the published checkpoints' dtype) run and stay near the f32 actions; the drift
+/// is rounding, not parity, so the bound is loose.
+#[test]
+fn bf16_weights_stay_near_the_f32_actions() {
+    use candle_core::Device;
+    use vla_policy::Precision;
+
+    let reference = reference();
+    let inputs = inputs(&reference);
+    let noise = noise(&reference);
+    let bf16 = vla_groot::Groot::load(
+        &common::fixture().join("isaac"),
+        Some(&common::eagle_config()),
+        Precision::Bf16,
+        &Device::Cpu,
+    )
+    .unwrap()
+    .sample(&inputs, &noise, &StepSelection::None)
+    .unwrap();
+    let drift = max_diff(&values(&bf16.actions), &reference["actions"].f32);
+    println!("bf16 weights: actions drift max |Δ| {drift:.2e} from the f32 reference");
+    assert!(drift > 0.0, "bf16 rounding must show");
+    assert!(drift < 0.1, "bf16 drift {drift:e}");
+}
