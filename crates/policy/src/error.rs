@@ -26,8 +26,12 @@ pub enum CheckpointError {
     NoWeights { dir: PathBuf },
     #[error("{dir}: holds a PEFT adapter only (adapter_config.json, no model weights): merge it into its base model first (peft: `PeftModel.from_pretrained(base, dir).merge_and_unload()`, then save_pretrained) and point --model at the merged checkpoint")]
     PeftAdapter { dir: PathBuf },
-    #[error("{path}: no π0.5 tensors (expected names starting with `model.paligemma_with_expert.` or `paligemma_with_expert.`)")]
-    NotPi05 { path: PathBuf },
+    #[error("{path}: no {model} tensors (expected names starting with {expected})")]
+    NotTheModel {
+        path: PathBuf,
+        model: &'static str,
+        expected: String,
+    },
     #[error("{path}: no token embedding: neither `{embed_tokens}` nor the tied `{lm_head}` is in the file; the checkpoint is incomplete (re-download or re-export it)")]
     NoEmbedding {
         path: PathBuf,
