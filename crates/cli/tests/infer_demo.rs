@@ -244,7 +244,7 @@ fn hub_cache_missing_the_weights_is_not_a_checkpoint() {
 /// The README's first command: the trained push-v3 policy on its committed simulator frame.
 #[test]
 fn readme_quick_start_runs_the_trained_policy() {
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../weights/mw-push-v3-s3");
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../weights/mw-push-v3-s4");
     let example: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(model.join("example.json")).unwrap())
             .unwrap();
