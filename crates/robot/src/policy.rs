@@ -10,10 +10,9 @@ use autohorizon::runner::ChunkPolicy;
 use autohorizon::strategy::{ChunkRequest, PredictedChunk};
 use candle_core::{Device, Tensor};
 use vla_policy::noise::standard_normal;
-use vla_policy::Producer;
 use vla_policy::{
-    AttentionCapture, Intervention, Pi05, PolicyError, Precision, PrefixInputs, SampleOptions,
-    StepSelection,
+    AttentionCapture, Intervention, Pi05, PolicyError, Precision, PrefixInputs, Producer,
+    SampleOptions, StepSelection,
 };
 use vla_preprocess::{
     ImagePreprocessor, Normalizer, PromptFormat, PromptTokenizer, RelativeActions, ResizeMethod,
