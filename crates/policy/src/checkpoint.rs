@@ -293,12 +293,17 @@ fn weight_files(dir: &Path) -> Result<(PathBuf, Vec<PathBuf>), CheckpointError> 
         .ok_or_else(|| bad("no `weight_map` object".into()))?;
     let mut shards: Vec<PathBuf> = Vec::new();
     for (tensor, file) in map {
-        let file = file
-            .as_str()
-            .ok_or_else(|| bad(format!("weight_map entry `{tensor}` is not a file name")))?;
-        if file.contains('/') || file.contains('\\') || file == ".." {
+        let file = file.as_str().ok_or_else(|| {
+            bad(format!(
+                "weight_map entry `{}` is not a file name",
+                tensor.escape_debug()
+            ))
+        })?;
+        if !is_plain_file_name(file) {
             return Err(bad(format!(
-                "weight_map entry `{tensor}` points outside the checkpoint: `{file}`"
+                "weight_map entry `{}` must name a shard file in the checkpoint directory, got `{}`",
+                tensor.escape_debug(),
+                file.escape_debug()
             )));
         }
         let path = dir.join(file);
@@ -308,6 +313,16 @@ fn weight_files(dir: &Path) -> Result<(PathBuf, Vec<PathBuf>), CheckpointError> 
     }
     shards.sort();
     Ok((index, shards))
+}
+
+/// A shard named by the index must be a file beside it: not empty, `.`, `..`, absolute or
+/// with a separator (which would read the directory itself or a file outside the checkpoint).
+fn is_plain_file_name(name: &str) -> bool {
+    !name.contains(['/', '\\'])
+        && matches!(
+            Path::new(name).components().collect::<Vec<_>>()[..],
+            [std::path::Component::Normal(_)]
+        )
 }
 
 /// The first checkpoint error raised while building the model, kept typed: candle's

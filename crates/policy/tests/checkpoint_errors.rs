@@ -227,3 +227,39 @@ fn sharded_checkpoint_loads_and_reports_missing_shard_tensors_against_the_index(
     let message = load_error(dir.path());
     assert!(message.contains("a.safetensors"), "{message}");
 }
+
+/// A shard index entry must name a file beside the index: `""` and `"."` (the directory itself,
+/// which used to surface as "No such device (os error 19)") and paths leaving the checkpoint are
+/// one-line errors naming the index and the entry, before anything is opened.
+#[test]
+fn shard_index_entries_outside_the_checkpoint_are_refused() {
+    let source = fixture(SOURCE).join("checkpoint");
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("ckpt");
+    std::fs::create_dir(&ckpt).unwrap();
+    std::fs::copy(source.join("config.json"), ckpt.join("config.json")).unwrap();
+    // the whole checkpoint as one shard outside the directory: only the path check refuses it
+    let outside = dir.path().join("outside.safetensors");
+    std::fs::copy(source.join("model.safetensors"), &outside).unwrap();
+    let absolute = outside.display().to_string();
+    for bad in [
+        "",
+        ".",
+        "..",
+        "../outside.safetensors",
+        "./../outside.safetensors",
+        absolute.as_str(),
+        "..\\outside.safetensors",
+    ] {
+        let index = serde_json::json!({"weight_map": {Q_PROJ: bad}});
+        std::fs::write(ckpt.join("model.safetensors.index.json"), index.to_string()).unwrap();
+        let message = load_error(&ckpt);
+        assert!(
+            message.contains("model.safetensors.index.json")
+                && message.contains(Q_PROJ)
+                && message.contains("must name a shard file in the checkpoint directory"),
+            "{bad:?}: {message}"
+        );
+        assert!(!message.contains('\n'), "{bad:?}: {message}");
+    }
+}

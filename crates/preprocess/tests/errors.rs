@@ -179,3 +179,59 @@ fn openpi_assets_are_picked_by_name_or_listed() {
         "{e}"
     );
 }
+
+/// A lerobot `state_file` is a file beside the processor file: one naming the directory itself
+/// or a file outside it (absolute, `..`, a separator) is refused with the step's key, before any
+/// read (an outside file that exists is not read either).
+#[test]
+fn state_file_outside_the_checkpoint_is_refused() {
+    let src = fix("ckpt_lerobot_quantiles");
+    let cfg = std::fs::read_to_string(src.join("policy_preprocessor.json")).unwrap();
+    let good = "policy_preprocessor_step_1_normalizer_processor.safetensors";
+    let d = tmpdir("escape");
+    // a readable stats file outside the checkpoint, so only the path check can refuse it
+    let outside = d.join("outside.safetensors");
+    std::fs::copy(src.join(good), &outside).unwrap();
+    let ckpt = d.join("ckpt");
+    std::fs::create_dir_all(&ckpt).unwrap();
+    let absolute = outside.display().to_string();
+    for bad in [
+        "",
+        ".",
+        "..",
+        "../outside.safetensors",
+        "sub/../../outside.safetensors",
+        absolute.as_str(),
+        "..\\outside.safetensors",
+    ] {
+        std::fs::write(
+            ckpt.join("policy_preprocessor.json"),
+            cfg.replace(
+                &format!("\"{good}\""),
+                &serde_json::Value::from(bad).to_string(),
+            ),
+        )
+        .unwrap();
+        let e = Normalizer::load(&ckpt).unwrap_err().to_string();
+        assert!(
+            e.contains("state_file")
+                && e.contains("must name a safetensors file in the checkpoint directory"),
+            "{bad:?}: {e}"
+        );
+        assert!(!e.contains('\n'), "{bad:?}: {e}");
+    }
+    // the same file copied inside is read
+    std::fs::copy(src.join(good), ckpt.join(good)).unwrap();
+    std::fs::write(ckpt.join("policy_preprocessor.json"), &cfg).unwrap();
+    std::fs::copy(
+        src.join("policy_postprocessor.json"),
+        ckpt.join("policy_postprocessor.json"),
+    )
+    .unwrap();
+    std::fs::copy(
+        src.join("policy_postprocessor_step_0_unnormalizer_processor.safetensors"),
+        ckpt.join("policy_postprocessor_step_0_unnormalizer_processor.safetensors"),
+    )
+    .unwrap();
+    Normalizer::load(&ckpt).expect("the checkpoint's own stats load");
+}

@@ -87,6 +87,23 @@ pub(super) fn load_feature(
     let Some(file) = &step.state_file else {
         return Ok(None); // no stats saved: lerobot skips normalisation
     };
+    // lerobot writes a file name beside the processor file; anything else would read the
+    // directory itself or a file outside the checkpoint.
+    let plain = !file.contains(['/', '\\'])
+        && matches!(
+            Path::new(file).components().collect::<Vec<_>>()[..],
+            [std::path::Component::Normal(_)]
+        );
+    if !plain {
+        return Err(bad(
+            config_path,
+            &format!("steps[{index}].state_file"),
+            format!(
+                "must name a safetensors file in the checkpoint directory, got `{}`",
+                file.escape_debug()
+            ),
+        ));
+    }
     let st_path = dir.join(file);
     let bytes = std::fs::read(&st_path).map_err(|e| bad(&st_path, "-", e.to_string()))?;
     let tensors = safetensors::SafeTensors::deserialize(&bytes)
