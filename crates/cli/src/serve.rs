@@ -9,7 +9,7 @@ use vla_robot::{
     model_name, Device, OpenpiPolicy, Precision, RobotPolicy, ServeConfig, Server, ShutdownHandle,
     Strategy,
 };
-use vla_server::DEFAULT_MAX_MESSAGE_BYTES;
+use vla_server::{DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_MAX_PENDING_REQUESTS};
 
 use crate::model_source;
 
@@ -43,9 +43,20 @@ pub struct ServeArgs {
     /// Larger requests are refused (close 1009).
     #[arg(long, default_value_t = DEFAULT_MAX_MESSAGE_BYTES)]
     max_message_bytes: usize,
+    /// Requests waiting for or running on the model at once; one more is refused with a reason
+    /// and close 1013 (try again later) instead of queueing without limit.
+    #[arg(long, default_value_t = DEFAULT_MAX_PENDING_REQUESTS)]
+    max_pending_requests: usize,
 }
 
 pub fn run(args: ServeArgs) -> Result<()> {
+    let config = ServeConfig {
+        max_message_bytes: args.max_message_bytes,
+        max_pending_requests: args.max_pending_requests,
+        ..ServeConfig::new(args.host.clone(), args.port)
+    };
+    // before the model load, which can take a minute
+    config.validate()?;
     let dir = model_source::resolve(&args.model)?;
     let started = Instant::now();
     let mut policy = RobotPolicy::load_for_asset(
@@ -69,10 +80,6 @@ pub fn run(args: ServeArgs) -> Result<()> {
     );
     let load_ms = started.elapsed().as_secs_f64() * 1e3;
 
-    let config = ServeConfig {
-        max_message_bytes: args.max_message_bytes,
-        ..ServeConfig::new(args.host.clone(), args.port)
-    };
     let server = Server::bind(config)?;
     let shutdown = ShutdownHandle::new();
     shutdown.install_signal_handler()?;
@@ -81,10 +88,11 @@ pub fn run(args: ServeArgs) -> Result<()> {
     let stats = server.run(engine, &shutdown)?;
     let count = |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
     eprintln!(
-        "vla serve: stopped after {} connection(s), {} replies, {} refused",
+        "vla serve: stopped after {} connection(s), {} replies, {} refused ({} busy)",
         count(&stats.connections),
         count(&stats.replies),
-        count(&stats.rejected)
+        count(&stats.rejected),
+        count(&stats.busy)
     );
     Ok(())
 }

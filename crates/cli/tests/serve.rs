@@ -477,3 +477,40 @@ fn bad_requests_get_a_reason_and_the_next_client_is_served() {
     let reply = request(&mut ws, &good);
     assert_eq!(actions_of(&reply).0, [10, 7]);
 }
+
+/// `--max-pending-requests` reaches the server's settings: 0 (every request refused) is an
+/// error before the model is loaded, naming the setting.
+#[test]
+fn max_pending_requests_of_zero_is_refused_at_start() {
+    let mut child = Command::new(BIN)
+        .arg("serve")
+        .arg("--model")
+        .arg(checkpoint())
+        .arg("--tokenizer")
+        .arg(tokenizer())
+        .args(["--port", "0", "--max-pending-requests", "0"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn vla serve");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("vla serve --max-pending-requests 0 started serving");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(!status.success());
+    assert!(
+        stderr.contains("max_pending_requests is 0") && !stderr.contains("loaded in"),
+        "{stderr}"
+    );
+}

@@ -5,7 +5,7 @@
 //!
 //! Flags: --host H (127.0.0.1), --port P (8000; 0 = ephemeral, the bound port is
 //! printed as `listening on ws://ADDR`), --image-size N (224), --delay-ms N (0),
-//! --max-message-bytes N (64 MiB).
+//! --max-message-bytes N (64 MiB), --max-pending-requests N (16).
 
 use std::time::Duration;
 use vla_server::{FakePolicy, ServeConfig, Server, ShutdownHandle};
@@ -36,8 +36,9 @@ fn run() -> Result<(), String> {
             }
             "--delay-ms" => policy.delay = Duration::from_millis(num(val()?)?),
             "--max-message-bytes" => config.max_message_bytes = num(val()?)? as usize,
+            "--max-pending-requests" => config.max_pending_requests = num(val()?)? as usize,
             "-h" | "--help" => {
-                println!("usage: fake_server [--host H] [--port P] [--image-size N] [--delay-ms N] [--max-message-bytes N]");
+                println!("usage: fake_server [--host H] [--port P] [--image-size N] [--delay-ms N] [--max-message-bytes N] [--max-pending-requests N]");
                 return Ok(());
             }
             other => return Err(format!("unknown flag {other}")),
@@ -51,10 +52,11 @@ fn run() -> Result<(), String> {
     println!("listening on ws://{}", server.local_addr());
     let stats = server.run(policy, &shutdown).map_err(|e| e.to_string())?;
     println!(
-        "stopped: {} connections, {} replies, {} rejected",
+        "stopped: {} connections, {} replies, {} rejected ({} busy)",
         stats.connections.into_inner(),
         stats.replies.into_inner(),
-        stats.rejected.into_inner()
+        stats.rejected.into_inner(),
+        stats.busy.into_inner()
     );
     Ok(())
 }

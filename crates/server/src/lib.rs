@@ -24,5 +24,6 @@ pub use observation::{Image, ImageLayout, ObservationError, WireObservation};
 pub use protocol::{close_code, InputFeature, Metadata, PolicyReply, RequestError, ServedPolicy};
 pub use server::{
     serve, ServeConfig, ServeError, ServeStats, Server, ShutdownHandle, DEFAULT_MAX_CONNECTIONS,
-    DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_PORT,
+    DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_MAX_PENDING_REQUESTS, DEFAULT_MAX_PIPELINED_REQUESTS,
+    DEFAULT_PORT,
 };

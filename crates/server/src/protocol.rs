@@ -28,6 +28,8 @@ pub mod close_code {
     pub const MESSAGE_TOO_BIG: u16 = 1009;
     /// The policy failed (what openpi sends for every error).
     pub const INTERNAL_ERROR: u16 = 1011;
+    /// The server is busy (queue or pipelining bound reached); the request was not run.
+    pub const TRY_AGAIN_LATER: u16 = 1013;
 }
 
 /// One input the policy expects; advertised in the metadata so clients can check.

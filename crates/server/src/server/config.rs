@@ -2,7 +2,7 @@
 //! the stop flag, the counters, and the per-run context.
 
 use std::io;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -10,6 +10,13 @@ use std::time::Duration;
 pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
 /// Default cap on simultaneously open connections.
 pub const DEFAULT_MAX_CONNECTIONS: usize = 64;
+/// Default cap on requests handed to the model and not yet answered (the running one
+/// included). Inference is serialised, so the last of 16 waits for 15 others: at 100 ms each,
+/// 1.5 s, by which time its observation is stale for a robot.
+pub const DEFAULT_MAX_PENDING_REQUESTS: usize = 16;
+/// Default cap on requests one connection sends ahead of its replies (openpi's client sends
+/// none: it waits for each reply).
+pub const DEFAULT_MAX_PIPELINED_REQUESTS: usize = 4;
 /// Port openpi's `serve_policy.py` uses.
 pub const DEFAULT_PORT: u16 = 8000;
 
@@ -27,6 +34,13 @@ pub struct ServeConfig {
     pub max_message_bytes: usize,
     /// Further connections get HTTP 503 until one closes.
     pub max_connections: usize,
+    /// Requests handed to the model and not yet answered, the running one included; one more
+    /// is refused with a text reason and close code 1013 (try again later) instead of queueing
+    /// without limit. At least 1.
+    pub max_pending_requests: usize,
+    /// Requests a connection may send while its previous one is still being answered; one more
+    /// closes it with 1013. Frames past the limit are not buffered.
+    pub max_pipelined_requests: usize,
     /// Time a new connection gets to send its HTTP request head.
     pub handshake_timeout: Duration,
 }
@@ -38,6 +52,8 @@ impl Default for ServeConfig {
             port: DEFAULT_PORT,
             max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
             max_connections: DEFAULT_MAX_CONNECTIONS,
+            max_pending_requests: DEFAULT_MAX_PENDING_REQUESTS,
+            max_pipelined_requests: DEFAULT_MAX_PIPELINED_REQUESTS,
             handshake_timeout: Duration::from_secs(10),
         }
     }
@@ -51,10 +67,25 @@ impl ServeConfig {
             ..Default::default()
         }
     }
+
+    /// Settings no server can run with (checked by [`Server::bind`](crate::Server::bind);
+    /// callers that load a model first can check before).
+    pub fn validate(&self) -> Result<(), ServeError> {
+        if self.max_pending_requests == 0 {
+            return Err(ServeError::Config(
+                "max_pending_requests is 0, so every request would be refused; use at least 1 \
+                 (the running request counts)"
+                    .into(),
+            ));
+        }
+        Ok(())
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
+    #[error("invalid server setting: {0}")]
+    Config(String),
     #[error("cannot bind {addr}: {source}")]
     Bind { addr: String, source: io::Error },
     #[error("server socket error: {0}")]
@@ -100,6 +131,8 @@ pub struct ServeStats {
     pub replies: AtomicU64,
     /// Connections closed with an error reason.
     pub rejected: AtomicU64,
+    /// Of those, requests refused by `max_pending_requests` or `max_pipelined_requests`.
+    pub busy: AtomicU64,
 }
 
 pub(super) struct Ctx<'a> {
@@ -107,4 +140,43 @@ pub(super) struct Ctx<'a> {
     pub(super) metadata: &'a [u8],
     pub(super) shutdown: &'a ShutdownHandle,
     pub(super) stats: &'a ServeStats,
+    pub(super) queue: &'a Queue,
+}
+
+/// The count of requests handed to the worker and not yet answered, against its bound.
+pub(super) struct Queue {
+    depth: AtomicUsize,
+    limit: usize,
+}
+
+/// One reserved place in the queue; dropping it frees the place.
+pub(super) struct Slot<'a>(&'a AtomicUsize);
+
+impl Queue {
+    pub(super) fn new(limit: usize) -> Self {
+        Queue {
+            depth: AtomicUsize::new(0),
+            limit,
+        }
+    }
+
+    pub(super) fn limit(&self) -> usize {
+        self.limit
+    }
+
+    /// A place, or `None` when `limit` requests are already waiting or running.
+    pub(super) fn try_reserve(&self) -> Option<Slot<'_>> {
+        self.depth
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| {
+                (n < self.limit).then_some(n + 1)
+            })
+            .ok()
+            .map(|_| Slot(&self.depth))
+    }
+}
+
+impl Drop for Slot<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+    }
 }

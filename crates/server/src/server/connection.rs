@@ -42,11 +42,11 @@ enum Step {
     Stop,
 }
 
-pub(super) fn handle_connection(
+pub(super) fn handle_connection<'q>(
     mut stream: TcpStream,
     peer: SocketAddr,
-    ctx: &Ctx,
-    jobs: &mpsc::Sender<Job>,
+    ctx: &Ctx<'q>,
+    jobs: &mpsc::Sender<Job<'q>>,
 ) {
     let _ = stream.set_nodelay(true);
     let _ = stream.set_read_timeout(Some(ctx.config.handshake_timeout));
@@ -100,6 +100,7 @@ pub(super) fn handle_connection(
         prev_total_ms: None,
         pending: VecDeque::new(),
         peer_closed: false,
+        pipelined_too_many: false,
     };
     loop {
         if ctx.shutdown.is_triggered() {
@@ -163,17 +164,31 @@ struct Conn {
     ws: Ws,
     peer: SocketAddr,
     prev_total_ms: Option<f64>,
-    /// Frames that arrived while we were waiting for inference (pipelining client).
+    /// Frames that arrived while we were waiting for inference (pipelining client), at most
+    /// `max_pipelined_requests`.
     pending: VecDeque<Message>,
     peer_closed: bool,
+    /// One more frame than `max_pipelined_requests` arrived.
+    pipelined_too_many: bool,
 }
 
 impl Conn {
-    fn request(&mut self, bytes: &[u8], ctx: &Ctx, jobs: &mpsc::Sender<Job>) -> Step {
+    fn request<'q>(&mut self, bytes: &[u8], ctx: &Ctx<'q>, jobs: &mpsc::Sender<Job<'q>>) -> Step {
         let start = Instant::now();
         let obs = match WireObservation::decode(bytes) {
             Ok(o) => o,
             Err(e) => return self.fail(ctx, close_code::INVALID_PAYLOAD, &e.to_string(), false),
+        };
+        let Some(slot) = ctx.queue.try_reserve() else {
+            let n = ctx.queue.limit();
+            return self.busy(
+                ctx,
+                &format!(
+                    "server busy: {n} requests are already waiting for or running on the model \
+                     (max_pending_requests = {n}); send again after a reply or a short wait, \
+                     or start the server with a larger --max-pending-requests"
+                ),
+            );
         };
         let (tx, rx) = mpsc::channel();
         if jobs
@@ -181,6 +196,7 @@ impl Conn {
                 obs,
                 enqueued: Instant::now(),
                 reply: tx,
+                slot,
             })
             .is_err()
         {
@@ -197,7 +213,20 @@ impl Conn {
                 Err(RecvTimeoutError::Disconnected) => {
                     break Err(RequestError::Internal("inference worker is gone".into()))
                 }
-                Err(RecvTimeoutError::Timeout) => self.service_while_waiting(),
+                Err(RecvTimeoutError::Timeout) => {
+                    self.service_while_waiting(ctx.config.max_pipelined_requests);
+                    if self.pipelined_too_many {
+                        let n = ctx.config.max_pipelined_requests;
+                        return self.busy(
+                            ctx,
+                            &format!(
+                                "more than {n} requests sent ahead of their replies \
+                                 (max_pipelined_requests = {n}); wait for each reply before \
+                                 sending the next"
+                            ),
+                        );
+                    }
+                }
             }
         };
         if self.peer_closed {
@@ -221,9 +250,10 @@ impl Conn {
     }
 
     /// While a long inference (or a long queue) runs, keep answering pings so the
-    /// client's keepalive (websockets: 20 s ping interval / 20 s timeout) does not fire.
-    fn service_while_waiting(&mut self) {
-        if self.peer_closed {
+    /// client's keepalive (websockets: 20 s ping interval / 20 s timeout) does not fire, and
+    /// keep up to `max_pipelined` requests sent meanwhile.
+    fn service_while_waiting(&mut self, max_pipelined: usize) {
+        if self.peer_closed || self.pipelined_too_many {
             return;
         }
         let _ = self
@@ -231,17 +261,33 @@ impl Conn {
             .get_ref()
             .inner
             .set_read_timeout(Some(Duration::from_millis(10)));
-        match self.ws.read() {
-            Ok(Message::Close(_)) => {
-                let _ = self.ws.flush();
-                self.peer_closed = true;
+        // Bounded, so a peer flooding pings cannot keep its own reply waiting.
+        for _ in 0..64 {
+            match self.ws.read() {
+                Ok(Message::Close(_)) => {
+                    let _ = self.ws.flush();
+                    self.peer_closed = true;
+                }
+                Ok(m @ (Message::Binary(_) | Message::Text(_))) => {
+                    if self.pending.len() < max_pipelined {
+                        self.pending.push_back(m);
+                        continue;
+                    }
+                    self.pipelined_too_many = true;
+                }
+                Ok(_) => continue,
+                Err(e) if is_timeout(&e) => {}
+                Err(_) => self.peer_closed = true,
             }
-            Ok(m @ (Message::Binary(_) | Message::Text(_))) => self.pending.push_back(m),
-            Ok(_) => {}
-            Err(e) if is_timeout(&e) => {}
-            Err(_) => self.peer_closed = true,
+            break;
         }
         let _ = self.ws.get_ref().inner.set_read_timeout(Some(POLL));
+    }
+
+    /// Refuse a request the bounds leave no room for (see `ServeConfig::max_pending_requests`).
+    fn busy(&mut self, ctx: &Ctx, reason: &str) -> Step {
+        ctx.stats.busy.fetch_add(1, Ordering::Relaxed);
+        self.fail(ctx, close_code::TRY_AGAIN_LATER, reason, false)
     }
 
     fn fail(&mut self, ctx: &Ctx, code: u16, reason: &str, oversize: bool) -> Step {

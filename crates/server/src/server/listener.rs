@@ -4,7 +4,9 @@
 use crate::codec;
 use crate::health;
 use crate::protocol::ServedPolicy;
-use crate::server::config::{Ctx, ServeConfig, ServeError, ServeStats, ShutdownHandle, POLL};
+use crate::server::config::{
+    Ctx, Queue, ServeConfig, ServeError, ServeStats, ShutdownHandle, POLL,
+};
 use crate::server::connection::handle_connection;
 use crate::server::worker::{worker, Job};
 use std::io;
@@ -32,6 +34,7 @@ pub fn serve<P: ServedPolicy>(
 
 impl Server {
     pub fn bind(config: ServeConfig) -> Result<Server, ServeError> {
+        config.validate()?;
         let addr = format!("{}:{}", config.host, config.port);
         let bind_err = |source| ServeError::Bind {
             addr: addr.clone(),
@@ -63,11 +66,13 @@ impl Server {
         self.listener.set_nonblocking(true)?;
         let stats = ServeStats::default();
         let active = AtomicUsize::new(0);
+        let queue = Queue::new(self.config.max_pending_requests);
         let ctx = Ctx {
             config: &self.config,
             metadata: &metadata,
             shutdown,
             stats: &stats,
+            queue: &queue,
         };
         log::info!("vla-server listening on ws://{}", self.local_addr);
 

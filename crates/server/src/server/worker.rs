@@ -2,15 +2,17 @@
 
 use crate::observation::WireObservation;
 use crate::protocol::{PolicyReply, RequestError, ServedPolicy, ServerTiming};
-use crate::server::config::ShutdownHandle;
+use crate::server::config::{ShutdownHandle, Slot};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::mpsc;
 use std::time::Instant;
 
-pub(super) struct Job {
+pub(super) struct Job<'q> {
     pub(super) obs: WireObservation,
     pub(super) enqueued: Instant,
     pub(super) reply: mpsc::Sender<Result<(PolicyReply, ServerTiming), RequestError>>,
+    /// The job's place in the bounded queue, held until its answer is ready.
+    pub(super) slot: Slot<'q>,
 }
 
 pub(super) fn worker<P: ServedPolicy>(
@@ -19,15 +21,24 @@ pub(super) fn worker<P: ServedPolicy>(
     shutdown: &ShutdownHandle,
 ) {
     for job in jobs {
+        let Job {
+            obs,
+            enqueued,
+            reply,
+            slot,
+        } = job;
         if shutdown.is_triggered() {
-            let _ = job.reply.send(Err(RequestError::Internal(
+            drop(slot);
+            let _ = reply.send(Err(RequestError::Internal(
                 "server is shutting down".into(),
             )));
             continue;
         }
-        let queue_ms = job.enqueued.elapsed().as_secs_f64() * 1e3;
+        let queue_ms = enqueued.elapsed().as_secs_f64() * 1e3;
         let t = Instant::now();
-        let result = catch_unwind(AssertUnwindSafe(|| policy.infer(&job.obs)));
+        // A panic is caught here and answered like an error, so the worker (and the queue
+        // behind it) lives on; the policy is asked again on the next job as it is.
+        let result = catch_unwind(AssertUnwindSafe(|| policy.infer(&obs)));
         let infer_ms = t.elapsed().as_secs_f64() * 1e3;
         let result = match result {
             Ok(r) => r,
@@ -47,6 +58,9 @@ pub(super) fn worker<P: ServedPolicy>(
             queue_ms,
             prev_total_ms: None,
         };
-        let _ = job.reply.send(result.map(|r| (r, timing)));
+        // Freed before the answer leaves, so a client that sends its next request as soon as
+        // it reads this reply never finds its own place still taken.
+        drop(slot);
+        let _ = reply.send(result.map(|r| (r, timing)));
     }
 }

@@ -8,7 +8,8 @@ use std::time::Duration;
 use tungstenite::{Message, WebSocket};
 use vla_server::fake::{IMAGE_KEY, PROMPT_KEY, STATE_KEY};
 use vla_server::{
-    FakePolicy, NdArray, ServeConfig, ServeStats, Server, ShutdownHandle, Value, WireObservation,
+    FakePolicy, NdArray, ServeConfig, ServeStats, ServedPolicy, Server, ShutdownHandle, Value,
+    WireObservation,
 };
 
 pub struct Running {
@@ -45,7 +46,10 @@ pub fn small_policy() -> FakePolicy {
     }
 }
 
-pub fn start(policy: FakePolicy, tweak: impl FnOnce(&mut ServeConfig)) -> Running {
+pub fn start<P: ServedPolicy + 'static>(
+    policy: P,
+    tweak: impl FnOnce(&mut ServeConfig),
+) -> Running {
     let mut config = ServeConfig::new("127.0.0.1", 0);
     tweak(&mut config);
     let server = Server::bind(config).expect("bind");
