@@ -468,6 +468,16 @@ pub enum Outcome {
     Rejected(String),
 }
 
+/// The shared case bodies (`tests/fuzz/entry.rs` of each crate) answer `Err(message)`.
+impl From<Result<(), String>> for Outcome {
+    fn from(r: Result<(), String>) -> Self {
+        match r {
+            Ok(()) => Outcome::Accepted,
+            Err(m) => Outcome::Rejected(m),
+        }
+    }
+}
+
 struct Failure {
     case: String,
     reason: String,

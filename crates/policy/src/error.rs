@@ -9,11 +9,11 @@ pub enum CheckpointError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("{path}: not a valid safetensors file ({reason})")]
+    #[error("{path}: not a valid safetensors file ({})", escape_controls(.reason))]
     NotSafetensors { path: PathBuf, reason: String },
-    #[error("{path}: invalid config: {reason}")]
+    #[error("{path}: invalid config: {}", escape_controls(.reason))]
     BadConfig { path: PathBuf, reason: String },
-    #[error("{path}: unknown {field} `{variant}` (known: {known})")]
+    #[error("{path}: unknown {field} `{}` (known: {known})", escape_controls(.variant))]
     UnknownVariant {
         path: PathBuf,
         field: &'static str,
@@ -39,6 +39,17 @@ pub enum CheckpointError {
         tensor: String,
         dtype: String,
     },
+}
+
+/// Text taken from a file (JSON keys and values a parser quotes) on one line: a newline in a
+/// key would otherwise split the message, which goes to logs and websocket replies.
+fn escape_controls(text: &str) -> String {
+    text.chars()
+        .map(|c| match c.is_control() {
+            true => c.escape_default().to_string(),
+            false => c.to_string(),
+        })
+        .collect()
 }
 
 #[derive(Debug, thiserror::Error)]

@@ -3,16 +3,16 @@
 //! each case under `catch_unwind` and the allocation guard (see `tests/fuzz/harness.rs`):
 //! a bad file must be a `CheckpointError` with a message, never a panic or a huge allocation.
 
+#[path = "fuzz/entry.rs"]
+mod entry;
 #[path = "../../../tests/fuzz/harness.rs"]
 mod harness;
 
 use std::path::{Path, PathBuf};
 
-use candle_core::Device;
-use harness::{cases, corpus, mutate, mutate_safetensors, run_cases, Outcome, Rng};
+use harness::{cases, corpus, mutate, mutate_safetensors, run_cases, Rng};
 use safetensors::tensor::TensorView;
 use safetensors::SafeTensors;
-use vla_policy::{ModelConfig, Pi05, Precision};
 
 fn fixture_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/tiny_f32_1cam/checkpoint")
@@ -20,13 +20,6 @@ fn fixture_dir() -> PathBuf {
 
 fn read(path: &Path) -> Vec<u8> {
     std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
-
-fn load_outcome(dir: &Path) -> Outcome {
-    match Pi05::load(dir, Precision::F32, &Device::Cpu) {
-        Ok(_) => Outcome::Accepted,
-        Err(e) => Outcome::Rejected(e.to_string()),
-    }
 }
 
 /// JSON-aware edits on top of the byte mutations: sizes and values of the config replaced by
@@ -63,12 +56,18 @@ const CONFIG_REGRESSIONS: &[(&str, &str)] = &[
         r#"{"input_features": {"observation.state": {"type": "STATE", "shape": [-1]}}}"#,
     ),
     ("not an object", "[1, 2, 3]"),
+    // cargo fuzz (model_config): a JSON key holding an escaped newline went into the message
+    // raw, so the error took two lines; a variant name likewise.
+    ("key holding a newline", r#"{"typ\n_obs_steps": c}"#),
+    (
+        "variant holding a newline",
+        r#"{"paligemma_variant": "gemma\n2b"}"#,
+    ),
     ("nan period", r#"{"min_period": NaN}"#),
 ];
 
 #[test]
 fn fuzz_config_json() {
-    let path = Path::new("ckpt/config.json");
     let seeds = vec![read(&fixture_dir().join("config.json"))];
     let regressions: Vec<(&str, Vec<u8>)> = CONFIG_REGRESSIONS
         .iter()
@@ -79,11 +78,7 @@ fn fuzz_config_json() {
         mutate_json(rng, &seeds)
     });
     run_cases("policy/config.json", seed, inputs, |bytes| {
-        let text = String::from_utf8_lossy(bytes);
-        match ModelConfig::from_json(&text, path) {
-            Ok(_) => Outcome::Accepted,
-            Err(e) => Outcome::Rejected(e.to_string()),
-        }
+        entry::config_json(bytes).into()
     });
 }
 
@@ -140,7 +135,7 @@ fn fuzz_checkpoint_safetensors() {
     });
     run_cases("policy/model.safetensors", seed, inputs, |bytes| {
         std::fs::write(&target, bytes).unwrap();
-        load_outcome(&tmp.path)
+        entry::load(&tmp.path).into()
     });
 }
 
@@ -222,7 +217,7 @@ fn fuzz_shard_index() {
         inputs,
         |bytes| {
             std::fs::write(&target, bytes).unwrap();
-            load_outcome(&tmp.path)
+            entry::load(&tmp.path).into()
         },
     );
 }
@@ -243,6 +238,6 @@ fn fuzz_checkpoint_config() {
     });
     run_cases("policy/config.json+load", seed, inputs, |bytes| {
         std::fs::write(&target, bytes).unwrap();
-        load_outcome(&tmp.path)
+        entry::load(&tmp.path).into()
     });
 }

@@ -41,7 +41,7 @@ pub enum PreprocessError {
     #[error("prompt is empty (only whitespace); send the task instruction text")]
     EmptyPrompt,
 
-    #[error("cannot load tokenizer {path}: {reason}")]
+    #[error("cannot load tokenizer {path}: {}", escape_controls(.reason))]
     Tokenizer { path: PathBuf, reason: String },
 
     #[error("cannot load SentencePiece model {path}: {source}")]
@@ -50,7 +50,7 @@ pub enum PreprocessError {
         source: crate::sentencepiece::error::SpmError,
     },
 
-    #[error("tokenizer failed to encode the prompt: {0}")]
+    #[error("tokenizer failed to encode the prompt: {}", escape_controls(.0))]
     Encode(String),
 
     #[error("{dir}: openpi norm stats for several robots ({candidates}): pass --asset-id NAME to pick one")]
@@ -63,7 +63,7 @@ pub enum PreprocessError {
         candidates: String,
     },
 
-    #[error("bad stats file {file}: key `{key}`: {reason}")]
+    #[error("bad stats file {file}: key `{}`: {}", escape_controls(.key), escape_controls(.reason))]
     BadStats {
         file: PathBuf,
         key: String,
@@ -95,4 +95,15 @@ impl std::fmt::Display for Warning {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(&self.0)
     }
+}
+
+/// Text taken from a file (JSON keys and values a parser quotes) on one line: a newline in a
+/// key would otherwise split the message, which goes to logs and websocket replies.
+pub(crate) fn escape_controls(text: &str) -> String {
+    text.chars()
+        .map(|c| match c.is_control() {
+            true => c.escape_default().to_string(),
+            false => c.to_string(),
+        })
+        .collect()
 }

@@ -77,6 +77,29 @@ fn from_dynamic(img: ::image::DynamicImage) -> RgbImage {
     }
 }
 
+/// Most bytes an image may decode to. A PNG header can claim 53 × 2.7 million pixels in a
+/// 1.6 KB file (found by cargo fuzz) and the decoder allocates that buffer, 427 MB, before it
+/// finds the pixel data missing; the image crate's own cap is 512 MiB. 128 MiB still holds a 4K
+/// frame at 16 bits per channel with alpha.
+pub const MAX_DECODED_IMAGE_BYTES: u64 = 128 << 20;
+
+/// Sniff the format and decode within [`MAX_DECODED_IMAGE_BYTES`].
+fn decode_within_limit<R: std::io::BufRead + std::io::Seek>(
+    reader: ::image::ImageReader<R>,
+) -> std::result::Result<::image::DynamicImage, String> {
+    let mut reader = reader.with_guessed_format().map_err(|e| e.to_string())?;
+    let mut limits = ::image::Limits::default();
+    limits.max_alloc = Some(MAX_DECODED_IMAGE_BYTES);
+    reader.limits(limits);
+    reader.decode().map_err(|e| match e {
+        ::image::ImageError::Limits(_) => format!(
+            "its header claims more pixels than fit in {} MiB ({e})",
+            MAX_DECODED_IMAGE_BYTES >> 20
+        ),
+        e => one_line(&e.to_string()),
+    })
+}
+
 /// Decode an image file (PNG, JPEG, BMP; format sniffed from content) to RGB.
 pub fn load_image(path: impl AsRef<Path>) -> Result<RgbImage> {
     let path = path.as_ref();
@@ -85,18 +108,13 @@ pub fn load_image(path: impl AsRef<Path>) -> Result<RgbImage> {
         reason: one_line(&reason),
     };
     let reader = ::image::ImageReader::open(path).map_err(|e| err(e.to_string()))?;
-    let reader = reader
-        .with_guessed_format()
-        .map_err(|e| err(e.to_string()))?;
-    Ok(from_dynamic(
-        reader.decode().map_err(|e| err(e.to_string()))?,
-    ))
+    Ok(from_dynamic(decode_within_limit(reader).map_err(err)?))
 }
 
 /// Decode encoded image bytes (PNG, JPEG, BMP) to RGB.
 pub fn decode_image(bytes: &[u8]) -> Result<RgbImage> {
-    let img = ::image::load_from_memory(bytes)
-        .map_err(|e| PreprocessError::UndecodableImage(one_line(&e.to_string())))?;
+    let reader = ::image::ImageReader::new(std::io::Cursor::new(bytes));
+    let img = decode_within_limit(reader).map_err(PreprocessError::UndecodableImage)?;
     Ok(from_dynamic(img))
 }
 

@@ -19,6 +19,7 @@ pub use error::{PreprocessError, Result, Warning};
 pub use image::{
     decode_image, load_image, pil_resize_bilinear, pil_resize_bilinear_with, resize_with_pad,
     resize_with_pad_with, to_model_image, ImagePreprocessor, ModelImage, PilVersion, RgbImage,
+    MAX_DECODED_IMAGE_BYTES,
 };
 pub use normalize::{NormMode, Normalizer};
 pub use prompt::{discretize_state, format_prompt, PromptTokenizer, Tokenized};

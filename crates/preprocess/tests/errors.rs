@@ -235,3 +235,31 @@ fn state_file_outside_the_checkpoint_is_refused() {
     .unwrap();
     Normalizer::load(&ckpt).expect("the checkpoint's own stats load");
 }
+
+/// An image whose header claims more pixels than `MAX_DECODED_IMAGE_BYTES` hold is refused
+/// before the pixel buffer is allocated (this 1.6 KB PNG claims 53 x 2 686 997 RGB pixels,
+/// 427 MB, which the image crate's own 512 MiB cap lets through), from bytes and from a file.
+#[test]
+fn image_claiming_too_many_pixels_is_refused_before_allocating() {
+    let bytes = std::fs::read(fix("png_claims_427mb.png")).unwrap();
+    let want = format!(
+        "its header claims more pixels than fit in {} MiB",
+        MAX_DECODED_IMAGE_BYTES >> 20
+    );
+    let e = decode_image(&bytes).unwrap_err().to_string();
+    assert!(e.contains(&want), "{e}");
+    let e = load_image(fix("png_claims_427mb.png"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(&want) && e.contains("png_claims_427mb.png"),
+        "{e}"
+    );
+    // a real frame still decodes
+    assert_eq!(
+        decode_image(&std::fs::read(fix("img_224x224.png")).unwrap())
+            .unwrap()
+            .width,
+        224
+    );
+}

@@ -4,12 +4,14 @@
 //! case under `catch_unwind` and the allocation guard (see `tests/fuzz/harness.rs`): a bad file
 //! must be a `PreprocessError` / `SpmError` with a one-line message, never a panic.
 
+#[path = "fuzz/entry.rs"]
+mod entry;
 #[path = "../../../tests/fuzz/harness.rs"]
 mod harness;
 
 use std::path::{Path, PathBuf};
 
-use harness::{cases, corpus, mutate, mutate_safetensors, replace_number, run_cases, Outcome, Rng};
+use harness::{cases, corpus, mutate, mutate_safetensors, replace_number, run_cases, Rng};
 use vla_preprocess::*;
 
 fn fix(name: &str) -> PathBuf {
@@ -22,10 +24,6 @@ fn read(path: &Path) -> Vec<u8> {
     std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-fn rejected(e: impl std::fmt::Display) -> Outcome {
-    Outcome::Rejected(e.to_string())
-}
-
 /// Byte mutations plus numbers swapped for huge / negative / NaN-like spellings.
 fn mutate_json(rng: &mut Rng, seeds: &[Vec<u8>]) -> Vec<u8> {
     let mut data = mutate(rng, seeds, |_| 0);
@@ -35,19 +33,6 @@ fn mutate_json(rng: &mut Rng, seeds: &[Vec<u8>]) -> Vec<u8> {
         }
     }
     data
-}
-
-/// A loaded normaliser must also run: state of the length its stats fix, a chunk of actions.
-fn exercise(norm: &Normalizer) -> Outcome {
-    let state = vec![0.25f32; norm.state_dim().unwrap_or(6)];
-    if let Err(e) = norm.normalize_state(&state) {
-        return rejected(e);
-    }
-    let action_dim = norm.action_dim().unwrap_or(5).min(32);
-    match norm.unnormalize_actions(&[0.5; 64], 32, action_dim) {
-        Ok(_) => Outcome::Accepted,
-        Err(e) => rejected(e),
-    }
 }
 
 /// A fresh directory under the system temp dir, removed on drop (as `errors.rs`, no tempfile).
@@ -85,13 +70,6 @@ fn copy_dir(name: &str) -> TempDir {
     dir
 }
 
-fn load_normalizer(dir: &Path) -> Outcome {
-    match Normalizer::load(dir) {
-        Ok((norm, _warnings)) => exercise(&norm),
-        Err(e) => rejected(e),
-    }
-}
-
 const PRE: &str = "policy_preprocessor.json";
 const POST: &str = "policy_postprocessor.json";
 const PRE_STATS: &str = "policy_preprocessor_step_1_normalizer_processor.safetensors";
@@ -108,6 +86,8 @@ fn fuzz_lerobot_processor_json() {
         ("state_file is the directory", br#"{"steps": [{"registry_name": "normalizer_processor", "config": {"norm_map": {"STATE": "QUANTILES"}}, "state_file": "."}]}"#.to_vec()),
         ("state_file empty", br#"{"steps": [{"registry_name": "normalizer_processor", "config": {"norm_map": {"STATE": "MEAN_STD"}}, "state_file": ""}]}"#.to_vec()),
         ("eps NaN-like", br#"{"steps": [{"registry_name": "normalizer_processor", "config": {"eps": 1e309}}]}"#.to_vec()),
+        // The key path of a serde error was quoted raw: a key holding a newline split the message.
+        ("norm_map key holding a newline", br#"{"steps": [{"registry_name": "normalizer_processor", "config": {"norm_map": {"STA\nTE": 3}}}]}"#.to_vec()),
     ];
     let dir = copy_dir("ckpt_lerobot_quantiles");
     let seed = 0x5eed_1e70;
@@ -140,7 +120,7 @@ fn fuzz_lerobot_processor_json() {
                 if which == POST { data } else { &post },
             )
             .unwrap();
-            load_normalizer(dir.path())
+            entry::normalizer(dir.path()).into()
         },
     );
 }
@@ -185,7 +165,7 @@ fn fuzz_lerobot_stats_safetensors() {
         inputs,
         |bytes| {
             std::fs::write(&target, bytes).unwrap();
-            load_normalizer(dir.path())
+            entry::normalizer(dir.path()).into()
         },
     );
 }
@@ -198,6 +178,7 @@ fn fuzz_openpi_norm_stats() {
         ("empty stats", br#"{"norm_stats": {"state": {"q01": [], "q99": []}, "actions": {"q01": [], "q99": []}}}"#.to_vec()),
         ("huge numbers", br#"{"norm_stats": {"state": {"q01": [-1e308, 1e308], "q99": [1e308, -1e308]}}}"#.to_vec()),
         ("null norm_stats", br#"{"norm_stats": null}"#.to_vec()),
+        ("stats key holding a newline", br#"{"norm_stats": {"sta\nte": 3}}"#.to_vec()),
     ];
     let dir = TempDir::new();
     let target = dir.path().join("norm_stats.json");
@@ -207,23 +188,8 @@ fn fuzz_openpi_norm_stats() {
     });
     run_cases("preprocess/norm_stats.json", seed, inputs, |bytes| {
         std::fs::write(&target, bytes).unwrap();
-        load_normalizer(dir.path())
+        entry::normalizer(dir.path()).into()
     });
-}
-
-fn encode_outcome(tok: &PromptTokenizer) -> Outcome {
-    match tok.encode("pick up the red_block\n", &[0.1, -0.5, 0.99, -1.0]) {
-        Ok(t) if t.tokens.len() == tok.max_len() && t.mask.len() == tok.max_len() => {
-            Outcome::Accepted
-        }
-        Ok(t) => panic!(
-            "encode gave {} tokens and {} mask entries, max_len is {}",
-            t.tokens.len(),
-            t.mask.len(),
-            tok.max_len()
-        ),
-        Err(e) => rejected(e),
-    }
 }
 
 #[test]
@@ -232,6 +198,14 @@ fn fuzz_tokenizer_json() {
     let regressions: Vec<(&str, Vec<u8>)> = vec![
         ("empty object", b"{}".to_vec()),
         ("null model", br#"{"model": null}"#.to_vec()),
+        // cargo fuzz (tokenizer_json): a merge naming a vocabulary entry that holds a newline,
+        // once that entry is renamed, made tokenizers quote the token raw: a two-line error.
+        ("out-of-vocabulary token holding a newline", {
+            let t = String::from_utf8(read(&fix("tokenizer.json"))).unwrap();
+            assert!(t.contains(r#""\nAction": 97"#), "fixture has the entry");
+            t.replace(r#""\nAction": 97"#, r#""\ntAcoin": 97"#)
+                .into_bytes()
+        }),
         // tokenizers 0.23 panicked ("Helper") on a syntax error inside "decoder".
         ("decoder syntax error", {
             let t = String::from_utf8(read(&fix("tokenizer.json"))).unwrap();
@@ -266,10 +240,7 @@ fn fuzz_tokenizer_json() {
     });
     run_cases("preprocess/tokenizer.json", seed, inputs, |bytes| {
         std::fs::write(&target, bytes).unwrap();
-        match PromptTokenizer::from_file(&target, 24) {
-            Ok(tok) => encode_outcome(&tok),
-            Err(e) => rejected(e),
-        }
+        entry::prompt_tokenizer(&target).into()
     });
 }
 
@@ -338,24 +309,7 @@ fn fuzz_sentencepiece_model() {
         mutate_proto(rng, &seeds)
     });
     run_cases("preprocess/sentencepiece .model", seed, inputs, |bytes| {
-        match SentencePiece::from_bytes(bytes) {
-            Ok(sp) => {
-                for text in [
-                    "Task: pick up the cube, State: 1 2 255;\nAction: ",
-                    "  a\u{3000}b  \u{ff21}",
-                    "",
-                ] {
-                    for id in sp.encode(text) {
-                        assert!(
-                            (id as usize) < sp.vocab_size(),
-                            "id {id} out of the vocabulary"
-                        );
-                    }
-                }
-                Outcome::Accepted
-            }
-            Err(e) => rejected(e),
-        }
+        entry::sentencepiece(bytes).into()
     });
 }
 
@@ -370,10 +324,7 @@ fn fuzz_sentencepiece_through_prompt_tokenizer() {
     });
     run_cases("preprocess/PromptTokenizer .model", seed, inputs, |bytes| {
         std::fs::write(&target, bytes).unwrap();
-        match PromptTokenizer::from_file(&target, 24) {
-            Ok(tok) => encode_outcome(&tok),
-            Err(e) => rejected(e),
-        }
+        entry::prompt_tokenizer(&target).into()
     });
 }
 
@@ -392,21 +343,20 @@ fn image_seeds() -> Vec<Vec<u8>> {
     seeds
 }
 
-fn image_outcome(decoded: Result<RgbImage>) -> Outcome {
-    match decoded {
-        Ok(img) => match ImagePreprocessor::new(32).process(&img) {
-            Ok(_) => Outcome::Accepted,
-            Err(e) => rejected(e),
-        },
-        Err(e) => rejected(e),
-    }
-}
-
 /// PNG/JPEG/BMP dimension fields claiming huge images, on top of the byte mutations.
 fn mutate_image(rng: &mut Rng, seeds: &[Vec<u8>]) -> Vec<u8> {
     let mut data = mutate(rng, seeds, |d| d.len().min(96));
     if rng.chance(1, 4) && data.len() > 32 {
-        let size = *rng.pick(&[0xffff_ffffu32, 0x7fff_ffff, 0x0001_0000, 0xffff, 60000, 0]);
+        // 2 686 997: with a width of tens of pixels, between our cap and the image crate's
+        let size = *rng.pick(&[
+            0xffff_ffffu32,
+            0x7fff_ffff,
+            2_686_997,
+            0x0001_0000,
+            0xffff,
+            60000,
+            0,
+        ]);
         if data.starts_with(b"\x89PNG") {
             // IHDR width / height, big-endian at 16 and 20 (the CRC is left stale or not).
             let at = *rng.pick(&[16usize, 20]);
@@ -432,6 +382,12 @@ fn fuzz_decode_image() {
         ("png magic only", b"\x89PNG\r\n\x1a\n".to_vec()),
         // The JPEG decoder's message ended in a newline, so the error was two lines.
         ("jpeg magic only", vec![0xff, 0xd8, 0xff]),
+        // cargo fuzz (image): a 1.6 KB PNG whose header claims 53 x 2 686 997 pixels made the
+        // decoder allocate 427 MB (under the image crate's 512 MiB cap) before failing.
+        (
+            "png header claiming 427 MB",
+            read(&fix("png_claims_427mb.png")),
+        ),
         ("bmp magic only", b"BM".to_vec()),
     ];
     let seed = 0x5eed_1a6e;
@@ -439,7 +395,7 @@ fn fuzz_decode_image() {
         mutate_image(rng, &seeds)
     });
     run_cases("preprocess/decode_image", seed, inputs, |bytes| {
-        image_outcome(decode_image(bytes))
+        entry::image(decode_image(bytes)).into()
     });
 }
 
@@ -455,6 +411,6 @@ fn fuzz_load_image() {
     let target = dir.path().join("cam0.png");
     run_cases("preprocess/load_image", seed, inputs, |bytes| {
         std::fs::write(&target, bytes).unwrap();
-        image_outcome(load_image(&target))
+        entry::image(load_image(&target)).into()
     });
 }

@@ -4,10 +4,12 @@
 //! the allocation guard (see `tests/fuzz/harness.rs`): a bad frame must be a one-line error,
 //! never a panic or an allocation sized by a length prefix instead of the bytes present.
 
+#[path = "fuzz/entry.rs"]
+mod entry;
 #[path = "../../../tests/fuzz/harness.rs"]
 mod harness;
 
-use harness::{cases, corpus, mutate, run_cases, Outcome, Rng, INTERESTING};
+use harness::{cases, corpus, mutate, run_cases, Rng, INTERESTING};
 use vla_server::codec::{self, DType, NdArray, NpScalar, Value};
 use vla_server::WireObservation;
 
@@ -165,51 +167,6 @@ fn mutate_msgpack(rng: &mut Rng, seeds: &[Vec<u8>]) -> Vec<u8> {
     data
 }
 
-/// Every accessor on every top-level key and on the names a policy asks for; an error must be
-/// one non-empty line (the server sends it back as the reason).
-fn check_observation(obs: &WireObservation) -> Result<(), String> {
-    // Names come from the policy's features; the peer's own keys are asked for too (as long as
-    // they are printable, like every feature name), to reach each accessor on every value.
-    let mut names: Vec<String> = obs
-        .keys()
-        .filter(|k| !k.chars().any(char::is_control))
-        .map(str::to_string)
-        .collect();
-    names.extend(
-        [
-            "observation.state",
-            "observation.images.base_0_rgb",
-            "observation.image",
-            "prompt",
-            "observation.wrist_image",
-            "task",
-        ]
-        .iter()
-        .map(|s| s.to_string()),
-    );
-    let mut errors: Vec<String> = Vec::new();
-    for name in &names {
-        let e = [
-            obs.image(name).err().map(|e| e.to_string()),
-            obs.image_sized(name, 4, 5).err().map(|e| e.to_string()),
-            obs.f32_array(name).err().map(|e| e.to_string()),
-            obs.f32_vector(name).err().map(|e| e.to_string()),
-            obs.f32_vector_len(name, 4).err().map(|e| e.to_string()),
-            obs.string(name).err().map(|e| e.to_string()),
-            obs.string_opt(name).err().map(|e| e.to_string()),
-            obs.f64_scalar(name).err().map(|e| e.to_string()),
-        ];
-        errors.extend(e.into_iter().flatten());
-    }
-    match errors
-        .iter()
-        .find(|m| m.trim().is_empty() || m.contains('\n'))
-    {
-        Some(bad) => Err(bad.clone()),
-        None => Ok(()),
-    }
-}
-
 fn regressions() -> Vec<(&'static str, Vec<u8>)> {
     vec![
         ("empty", Vec::new()),
@@ -282,20 +239,9 @@ fn fuzz_codec_decode() {
     let inputs = corpus(seed, cases(100000), &seeds, &regressions(), |rng| {
         mutate_msgpack(rng, &seeds)
     });
-    run_cases(
-        "server/codec::decode",
-        seed,
-        inputs,
-        |bytes| match codec::decode(bytes) {
-            Ok(v) => {
-                // What decodes must encode, and decode again.
-                let again = codec::encode(&v).expect("a decoded value encodes");
-                codec::decode(&again).expect("an encoded value decodes");
-                Outcome::Accepted
-            }
-            Err(e) => Outcome::Rejected(e.to_string()),
-        },
-    );
+    run_cases("server/codec::decode", seed, inputs, |bytes| {
+        entry::codec_decode(bytes).into()
+    });
 }
 
 #[test]
@@ -305,16 +251,7 @@ fn fuzz_observation_decode() {
     let inputs = corpus(seed, cases(60000), &seeds, &regressions(), |rng| {
         mutate_msgpack(rng, &seeds)
     });
-    run_cases(
-        "server/WireObservation",
-        seed,
-        inputs,
-        |bytes| match WireObservation::decode(bytes) {
-            Ok(obs) => match check_observation(&obs) {
-                Ok(()) => Outcome::Accepted,
-                Err(bad) => Outcome::Rejected(bad),
-            },
-            Err(e) => Outcome::Rejected(e.to_string()),
-        },
-    );
+    run_cases("server/WireObservation", seed, inputs, |bytes| {
+        entry::observation(bytes).into()
+    });
 }

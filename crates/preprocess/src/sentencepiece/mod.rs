@@ -24,7 +24,7 @@ mod vocab;
 use std::collections::HashMap;
 use std::path::Path;
 
-use crate::error::{PreprocessError, Result};
+use crate::error::{escape_controls, PreprocessError, Result};
 pub use error::SpmError;
 use normalizer::Normalizer;
 use proto::PieceType;
@@ -89,13 +89,7 @@ impl SentencePiece {
         for (i, p) in model.pieces.iter().enumerate() {
             let id = i as u32;
             // Escaped: a corrupt file's "piece" may hold newlines, and errors are one line.
-            let shown: String = String::from_utf8_lossy(&p.piece)
-                .chars()
-                .map(|c| match c.is_control() {
-                    true => c.escape_default().to_string(),
-                    false => c.to_string(),
-                })
-                .collect();
+            let shown = escape_controls(&String::from_utf8_lossy(&p.piece));
             if p.piece.is_empty() {
                 return Err(SpmError::Invalid(format!("piece {i} is empty")));
             }
