@@ -23,7 +23,7 @@ pub use error::{PreprocessError, Result, Warning};
 pub use image::{
     decode_image, load_image, pil_resize_bilinear, pil_resize_bilinear_with, resize_with_pad,
     resize_with_pad_with, to_model_image, torch_resize_bicubic_aa, torch_resize_with_pad,
-    ImagePreprocessor, ModelImage, PilVersion, ResizeMethod, RgbImage,
+    ImagePreprocessor, ModelImage, PilVersion, ResizeMethod, RgbImage, MAX_DECODED_IMAGE_BYTES,
 };
 pub use normalize::{NormMode, Normalizer, RelativeActions};
 pub use prompt::{discretize_state, format_prompt, PromptFormat, PromptTokenizer, Tokenized};
