@@ -1,7 +1,8 @@
-//! The linear layers' GEMM at π0.5's shapes: our AVX-512 f32 kernel, the `gemm` crate's packed
-//! f32 kernel called directly, our bf16 kernels (AVX-512F widened, AVX512-BF16, AMX) (AMX also with the weights
-//! repacked once, as the action expert runs) and candle's matmul (the previous path), same
-//! inputs, one process.
+//! The linear layers' GEMM at π0.5's shapes: our f32 dot-product kernels (every vector level
+//! this machine has: AVX-512F, AVX2 + FMA, NEON), the `gemm` crate's packed f32 kernel called
+//! directly, our bf16 kernels (widened on each of those levels, AVX512-BF16, AMX — AMX also
+//! with the weights repacked once, as the action expert runs) and candle's matmul (the
+//! previous path), same inputs, one process. `VLA_CPU` caps the levels as everywhere.
 //!
 //!     CARGO_TARGET_DIR=/work/targets/perf cargo bench -p vla-benches --bench matmul
 //!
@@ -67,10 +68,15 @@ fn main() {
             let _ = xt.matmul(&wt_t).unwrap();
         });
         report(&format!("{label} candle f32"), &s, &rate(&s));
-        let s = time_ms(1, n_runs, || {
-            matmul::matmul_f32(&x, &w, None, &mut y, m, n, k)
-        });
-        report(&format!("{label} ours f32"), &s, &rate(&s));
+        for vector in Backend::available_f32()
+            .into_iter()
+            .filter(|b| *b != Backend::Scalar)
+        {
+            let s = time_ms(1, n_runs, || {
+                matmul::matmul_f32_with(vector, &x, &w, None, &mut y, m, n, k)
+            });
+            report(&format!("{label} ours f32 {vector:?}"), &s, &rate(&s));
+        }
         let s = time_ms(1, n_runs, || {
             matmul::matmul_f32_packed(&x, &w, None, &mut y, m, n, k)
         });
@@ -79,17 +85,33 @@ fn main() {
             &s,
             &rate(&s),
         );
-        // Every vector bf16 kernel this machine has (the widened AVX-512F one for CPUs
-        // without AVX512-BF16, vdpbf16ps where it exists), beside the f32 kernel above.
+        // Every vector bf16 kernel this machine has (the widened ones for CPUs without
+        // AVX512-BF16, vdpbf16ps where it exists), beside the f32 kernels above.
         for vector in Backend::available_bf16()
             .into_iter()
-            .filter(|b| matches!(b, Backend::Avx512 | Backend::Avx512Bf16))
+            .filter(|b| !matches!(b, Backend::Scalar | Backend::Amx))
         {
             let s = time_ms(1, n_runs, || {
                 matmul::matmul_bf16_with(vector, &x, &wb, None, &mut y, m, n, k)
             });
             report(&format!("{label} ours bf16 {vector:?}"), &s, &rate(&s));
         }
+        let s = time_ms(1, n_runs, || {
+            matmul::bf16_packed_into(
+                &x,
+                &wb,
+                None,
+                vla_kernels::Output::from(&mut y[..]),
+                m,
+                n,
+                k,
+            )
+        });
+        report(
+            &format!("{label} ours bf16 widened, packed (gemm crate)"),
+            &s,
+            &rate(&s),
+        );
         if Backend::detect_bf16() == Backend::Amx {
             let s = time_ms(1, n_runs, || {
                 matmul::matmul_bf16_with(Backend::Amx, &x, &wb, None, &mut y, m, n, k)

@@ -6,8 +6,9 @@ use std::sync::Arc;
 use vla_kernels::matmul;
 use vla_kernels::{Backend, Output};
 
-/// From this many rows on, f32 layers use the `gemm` crate's packed kernels instead of ours.
-const F32_PACKED_MIN_ROWS: usize = 64;
+/// From this many rows on, f32 layers — and bf16 layers on CPUs without AMX, widened block by
+/// block — use the `gemm` crate's packed kernels instead of our dot-product tiles.
+const PACKED_MIN_ROWS: usize = 64;
 
 /// `y = x·Wᵀ + b` over the last dimension, for inputs of any rank.
 ///
@@ -105,12 +106,18 @@ impl Linear {
         let out = Output::uninit(&mut y.spare_capacity_mut()[..rows * n]);
         match w_cpu {
             // Many rows (the prefix, the vision tower): the packed GEMM beats the dot products.
-            CpuStorage::F32(w) if rows >= F32_PACKED_MIN_ROWS => {
+            CpuStorage::F32(w) if rows >= PACKED_MIN_ROWS => {
                 matmul::f32_packed_into(x, &w[w_start..w_end], bias, out, rows, n, in_dim)
             }
             CpuStorage::F32(w) => {
                 let backend = Backend::detect_f32();
                 matmul::f32_into(backend, x, &w[w_start..w_end], bias, out, rows, n, in_dim)
+            }
+            // The same without AMX (the widened, or even vdpbf16ps, tiles are slower there).
+            CpuStorage::BF16(w)
+                if rows >= PACKED_MIN_ROWS && Backend::for_bf16_rows(rows) != Backend::Amx =>
+            {
+                matmul::bf16_packed_into(x, &w[w_start..w_end], bias, out, rows, n, in_dim)
             }
             CpuStorage::BF16(w) => {
                 let w: &[bf16] = &w[w_start..w_end];

@@ -36,9 +36,10 @@ pub struct BenchArgs {
     /// Discarded warm-up runs.
     #[arg(long, default_value_t = 1)]
     warmup: usize,
-    /// f32 (parity with the reference) or bf16.
+    /// f32 (parity with the reference), bf16, or auto (bf16 where this CPU's bf16 kernels are
+    /// at least as fast as f32's, else f32).
     #[arg(long, default_value = "f32")]
-    precision: Precision,
+    pub(crate) precision: Precision,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,

@@ -60,9 +60,10 @@ pub struct InferArgs {
     /// openpi checkpoints with stats for several robots: the `assets/NAME/norm_stats.json` to use.
     #[arg(long, value_name = "NAME")]
     asset_id: Option<String>,
-    /// f32 (parity with the reference) or bf16.
+    /// f32 (parity with the reference), bf16, or auto (bf16 where this CPU's bf16 kernels are
+    /// at least as fast as f32's, else f32).
     #[arg(long, default_value = "f32")]
-    precision: Precision,
+    pub(crate) precision: Precision,
     /// Attention intervention at every expert layer and step: mask-lang | var-l:ALPHA.
     #[arg(long)]
     intervention: Option<Intervention>,

@@ -36,6 +36,18 @@ enum Command {
     Bench(bench::BenchArgs),
 }
 
+impl Command {
+    /// The precision the command runs the model in, if it runs one.
+    fn precision(&self) -> Option<vla_policy::Precision> {
+        match self {
+            Command::Infer(args) => Some(args.precision),
+            Command::Serve(args) => Some(args.precision),
+            Command::Bench(args) => Some(args.precision),
+            Command::Horizon(_) => None,
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     // Warnings of the libraries (the server's dropped connections, refused frames) to stderr;
@@ -45,6 +57,13 @@ fn main() -> ExitCode {
     if let Err(reason) = vla_backbone::cpu_cap() {
         eprintln!("error: {reason}");
         return ExitCode::FAILURE;
+    }
+    if let Some(warning) = cli
+        .command
+        .precision()
+        .and_then(|p| p.slowdown_warning(vla_policy::cpu_level()))
+    {
+        eprintln!("warning: {warning}");
     }
     vla_policy::retain_freed_buffers();
     let result = match cli.command {

@@ -34,9 +34,10 @@ pub struct ServeArgs {
     /// openpi checkpoints with stats for several robots: the `assets/NAME/norm_stats.json` to use.
     #[arg(long, value_name = "NAME")]
     asset_id: Option<String>,
-    /// f32 (parity with the reference) or bf16.
+    /// f32 (parity with the reference), bf16, or auto (bf16 where this CPU's bf16 kernels are
+    /// at least as fast as f32's, else f32).
     #[arg(long, default_value = "f32")]
-    precision: Precision,
+    pub(crate) precision: Precision,
     /// Seed of the first chunk's noise; each served chunk uses the next one.
     #[arg(long, default_value_t = 0)]
     seed: u64,

@@ -9,7 +9,7 @@ use std::process::Command;
 
 use common::{json_actions, max_diff};
 
-const LEVELS: [&str; 4] = ["scalar", "avx512", "avx512bf16", "amx"];
+const LEVELS: [&str; 5] = ["scalar", "avx2", "avx512", "avx512bf16", "amx"];
 /// The parity tests' tolerance on actions.
 const PARITY: f32 = 1e-4;
 /// As in bf16_drift.rs: room for another summation order, not for a broken kernel.
@@ -91,40 +91,98 @@ fn every_kernel_level_computes_the_reference() {
     }
 }
 
-#[test]
-fn bench_names_the_capped_kernel() {
+/// One quick `vla bench` of the tiny f32 fixture at `level`: its JSON and its stderr.
+fn bench(level: &str, precision: &str) -> (serde_json::Value, String) {
     let fixture = repo().join("tests/fixtures/tiny_f32_1cam");
     let (model, inputs) = (
         fixture.join("checkpoint"),
         fixture.join("reference.safetensors"),
     );
+    let args = [
+        "bench",
+        "--model",
+        model.to_str().unwrap(),
+        "--inputs",
+        inputs.to_str().unwrap(),
+        "--runs",
+        "1",
+        "--warmup",
+        "0",
+        "--no-warm-load",
+        "--precision",
+        precision,
+        "--json",
+    ];
+    let out = vla(&args, level);
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(
+        out.status.success(),
+        "VLA_CPU={level} vla {args:?}: {stderr}"
+    );
+    (
+        serde_json::from_slice(&out.stdout).expect("JSON on stdout"),
+        stderr,
+    )
+}
+
+/// Whether /proc/cpuinfo lists every one of these flags.
+fn cpu_has(flags: &[&str]) -> bool {
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    flags
+        .iter()
+        .all(|flag| cpuinfo.split_whitespace().any(|f| f == *flag))
+}
+
+#[test]
+fn bench_names_the_capped_kernel() {
     let kernel = |level: &str, precision: &str| -> String {
-        let args = [
-            "bench",
-            "--model",
-            model.to_str().unwrap(),
-            "--inputs",
-            inputs.to_str().unwrap(),
-            "--runs",
-            "1",
-            "--warmup",
-            "0",
-            "--precision",
-            precision,
-            "--json",
-        ];
-        json(&args, level)["kernel"].as_str().unwrap().to_string()
+        bench(level, precision).0["kernel"]
+            .as_str()
+            .unwrap()
+            .to_string()
     };
     assert_eq!(kernel("scalar", "f32"), "scalar-f32");
     assert_eq!(kernel("scalar", "bf16"), "scalar-bf16");
-    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    let has = |flag: &str| cpuinfo.split_whitespace().any(|f| f == flag);
-    if has("avx512f") && has("avx512bw") && has("avx512vl") {
+    if cfg!(target_arch = "x86_64") {
+        // The other architecture's level allows no more than scalar.
+        assert_eq!(kernel("neon", "f32"), "scalar-f32");
+        if cpu_has(&["avx2", "fma"]) {
+            assert_eq!(kernel("avx2", "f32"), "avx2-fma");
+            assert_eq!(kernel("avx2", "bf16"), "avx2-fma-bf16-widened");
+        }
+    }
+    if cpu_has(&["avx512f", "avx512bw", "avx512vl", "avx512dq"]) {
         assert_eq!(kernel("avx512", "f32"), "avx512f-fma");
         assert_eq!(kernel("avx512", "bf16"), "avx512f-fma-bf16-widened");
-        if has("avx512_bf16") {
+        if cpu_has(&["avx512_bf16"]) {
             assert_eq!(kernel("avx512bf16", "bf16"), "avx512bf16-vdpbf16ps");
         }
+    }
+}
+
+/// `--precision bf16` on the scalar kernel warns once, in one line, and nowhere else;
+/// `--precision auto` runs f32 there and bf16 where a bf16 kernel keeps up (AVX2 and above).
+#[test]
+fn bf16_on_the_scalar_kernel_warns_and_auto_picks_per_level() {
+    let precision = |level: &str, asked: &str| -> String {
+        bench(level, asked).0["precision"]
+            .as_str()
+            .unwrap()
+            .to_string()
+    };
+    let (_, stderr) = bench("scalar", "bf16");
+    let warnings: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.starts_with("warning:"))
+        .collect();
+    assert_eq!(warnings.len(), 1, "{stderr}");
+    assert!(warnings[0].contains("scalar kernel"), "{stderr}");
+    assert_eq!(precision("scalar", "auto"), "f32");
+    if cfg!(target_arch = "x86_64") && cpu_has(&["avx2", "fma"]) {
+        let (json, stderr) = bench("avx2", "bf16");
+        assert_eq!(json["precision"], "bf16");
+        assert!(!stderr.contains("warning:"), "{stderr}");
+        assert_eq!(precision("avx2", "auto"), "bf16");
     }
 }
 
@@ -135,7 +193,8 @@ fn a_mistyped_cap_is_a_one_line_error() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
     assert!(
-        stderr.contains("VLA_CPU=avx-512") && stderr.contains("scalar, avx512, avx512bf16, amx"),
+        stderr.contains("VLA_CPU=avx-512")
+            && stderr.contains("scalar, neon, avx2, avx512, avx512bf16, amx"),
         "{stderr}"
     );
 }

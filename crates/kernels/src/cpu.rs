@@ -1,8 +1,11 @@
 //! What this CPU offers the kernels, detected once, capped by `VLA_CPU`.
 //!
-//! `VLA_CPU=scalar|avx512|avx512bf16|amx` caps the kernels below what the CPU offers, so every
-//! path can be run and tested on one machine (`VLA_NO_AMX=1` caps at `avx512bf16`). The
-//! matmul dispatch and the element-wise kernels (GELU, softmax, bf16 rounding) all ask here.
+//! `VLA_CPU=scalar|neon|avx2|avx512|avx512bf16|amx` caps the kernels below what the CPU offers,
+//! so every path can be run and tested on one machine (`VLA_NO_AMX=1` caps at `avx512bf16`).
+//! The matmul dispatch and the element-wise kernels (GELU, softmax, bf16 rounding) all ask here.
+//!
+//! The levels are one ladder for both architectures: on aarch64 only `scalar` turns NEON off
+//! (every level from `neon` up allows it), on x86-64 `neon` allows no more than `scalar`.
 
 use std::sync::OnceLock;
 
@@ -10,17 +13,23 @@ use std::sync::OnceLock;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum CpuLevel {
     Scalar,
+    /// aarch64 Advanced SIMD (every aarch64 CPU has it).
+    Neon,
+    /// x86-64 AVX2 with FMA (Haswell and later, AMD Zen).
+    Avx2,
     Avx512,
     Avx512Bf16,
     Amx,
 }
 
 impl CpuLevel {
-    pub const NAMES: &'static str = "scalar, avx512, avx512bf16, amx";
+    pub const NAMES: &'static str = "scalar, neon, avx2, avx512, avx512bf16, amx";
 
     pub fn parse(name: &str) -> Option<Self> {
         Some(match name.trim().to_ascii_lowercase().as_str() {
             "scalar" => Self::Scalar,
+            "neon" => Self::Neon,
+            "avx2" => Self::Avx2,
             "avx512" => Self::Avx512,
             "avx512bf16" => Self::Avx512Bf16,
             "amx" => Self::Amx,
@@ -65,29 +74,70 @@ fn cap() -> CpuLevel {
     *cap_setting().as_ref().unwrap_or(&CpuLevel::Amx)
 }
 
-/// The highest vector level (scalar, AVX-512F with BW and VL, AVX512-BF16) this CPU offers
-/// within the cap, found once: the kernels ask on every call.
+/// The highest vector level (scalar, NEON, AVX2 + FMA, AVX-512F with BW and VL, AVX512-BF16)
+/// this CPU offers within the cap, found once: the kernels ask on every call.
 fn vector_level() -> CpuLevel {
     static LEVEL: OnceLock<CpuLevel> = OnceLock::new();
-    *LEVEL.get_or_init(|| {
-        #[cfg(target_arch = "x86_64")]
-        if cap() >= CpuLevel::Avx512
-            && std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512bw")
-            && std::arch::is_x86_feature_detected!("avx512vl")
-        {
-            let bf16 = std::arch::is_x86_feature_detected!("avx512bf16");
-            return if cap() >= CpuLevel::Avx512Bf16 && bf16 {
-                CpuLevel::Avx512Bf16
-            } else {
-                CpuLevel::Avx512
-            };
-        }
-        CpuLevel::Scalar
+    *LEVEL.get_or_init(|| match detected_level().min(cap()) {
+        // The other architecture's level: the highest of this one's below it.
+        CpuLevel::Neon if cfg!(not(target_arch = "aarch64")) => CpuLevel::Scalar,
+        level => level,
     })
 }
 
-/// AVX-512F (with BW and VL, which the bf16 widening and rounding use) on this CPU, allowed.
+/// The highest vector level this CPU offers (AMX aside, which [`amx`] asks the OS for).
+#[cfg(target_arch = "x86_64")]
+fn detected_level() -> CpuLevel {
+    use std::arch::is_x86_feature_detected as has;
+    if has!("avx512f") && has!("avx512bw") && has!("avx512vl") && has!("avx512dq") {
+        if has!("avx512bf16") {
+            CpuLevel::Avx512Bf16
+        } else {
+            CpuLevel::Avx512
+        }
+    } else if has!("avx2") && has!("fma") {
+        CpuLevel::Avx2
+    } else {
+        CpuLevel::Scalar
+    }
+}
+
+#[cfg(target_arch = "aarch64")]
+fn detected_level() -> CpuLevel {
+    if std::arch::is_aarch64_feature_detected!("neon") {
+        CpuLevel::Neon
+    } else {
+        CpuLevel::Scalar
+    }
+}
+
+#[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+fn detected_level() -> CpuLevel {
+    CpuLevel::Scalar
+}
+
+/// The level the kernels run at: the highest this CPU (and, for AMX, the OS) offers within the
+/// `VLA_CPU` cap.
+pub fn level() -> CpuLevel {
+    if amx() {
+        CpuLevel::Amx
+    } else {
+        vector_level()
+    }
+}
+
+/// AVX2 with FMA on this CPU, allowed (every AVX-512 level includes it).
+pub(crate) fn avx2() -> bool {
+    cfg!(target_arch = "x86_64") && vector_level() >= CpuLevel::Avx2
+}
+
+/// NEON on this aarch64 CPU, allowed.
+pub(crate) fn neon() -> bool {
+    cfg!(target_arch = "aarch64") && vector_level() >= CpuLevel::Neon
+}
+
+/// AVX-512F (with BW, VL and DQ, which the tiles, the bf16 widening and rounding use) on this
+/// CPU, allowed.
 pub(crate) fn avx512() -> bool {
     vector_level() >= CpuLevel::Avx512
 }

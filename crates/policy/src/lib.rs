@@ -29,6 +29,8 @@ pub mod noise;
 
 /// Call once at start-up for the engine's speed on glibc (see its docs).
 pub use vla_backbone::retain_freed_buffers;
+/// The CPU's kernel level, which [`Precision::for_cpu`] decides on.
+pub use vla_backbone::{cpu_level, CpuLevel};
 
 /// The tensor device type, re-exported so a controller needs no direct candle dependency.
 pub use candle_core::Device;

@@ -9,7 +9,7 @@ use candle_core::{DType, Device};
 use candle_nn::{Embedding, VarBuilder};
 use vla_backbone::linear::Linear;
 use vla_backbone::rope::Rope;
-use vla_backbone::{Decoder, VisionTower};
+use vla_backbone::{cpu_level, CpuLevel, Decoder, VisionTower};
 
 use crate::checkpoint::Checkpoint;
 use crate::config::ModelConfig;
@@ -33,13 +33,55 @@ impl Precision {
     }
 }
 
+impl Precision {
+    /// The faster of the two on a CPU whose kernels run at `level` (see
+    /// [`Precision::keeps_up_with_f32`]): bf16 wherever a bf16 kernel is at least as fast as
+    /// f32, otherwise f32. This is `--precision auto`; it is about speed and memory (bf16 holds
+    /// half the bytes), not parity, which needs f32.
+    pub fn for_cpu(level: CpuLevel) -> Self {
+        if Precision::Bf16.keeps_up_with_f32(level) {
+            Precision::Bf16
+        } else {
+            Precision::F32
+        }
+    }
+
+    /// Whether this precision's kernels are at least as fast as f32's at `level`. bf16 is,
+    /// measured, on AMX tiles, AVX512-BF16 and the f32 kernels' FMAs on widened bf16 values
+    /// (AVX-512F, AVX2; docs/speed-notes.md); not on the scalar kernel, which converts every
+    /// value in its inner loop, and not yet known on NEON, never run (the widened NEON kernel
+    /// is the same arithmetic, but unmeasured, so `auto` stays with f32 there).
+    pub fn keeps_up_with_f32(self, level: CpuLevel) -> bool {
+        match self {
+            Precision::F32 => true,
+            Precision::Bf16 => matches!(
+                level,
+                CpuLevel::Avx2 | CpuLevel::Avx512 | CpuLevel::Avx512Bf16 | CpuLevel::Amx
+            ),
+        }
+    }
+
+    /// A one-line warning when this precision is known to run slower than f32 at `level`
+    /// (bf16 on the scalar kernel), for the command line to print once.
+    pub fn slowdown_warning(self, level: CpuLevel) -> Option<String> {
+        (self == Precision::Bf16 && level == CpuLevel::Scalar).then(|| {
+            "bf16 runs the scalar kernel here (no vector kernel on this CPU, or VLA_CPU caps \
+             them), slower than f32: --precision f32 or auto is faster"
+                .to_string()
+        })
+    }
+}
+
+/// `f32` / `float32`, `bf16` / `bfloat16`, or `auto`: [`Precision::for_cpu`] of this machine's
+/// kernel level (`VLA_CPU` cap included), decided when parsed.
 impl std::str::FromStr for Precision {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
         match s {
             "f32" | "float32" => Ok(Precision::F32),
             "bf16" | "bfloat16" => Ok(Precision::Bf16),
-            _ => Err(format!("unknown precision `{s}` (use f32 or bf16)")),
+            "auto" => Ok(Precision::for_cpu(cpu_level())),
+            _ => Err(format!("unknown precision `{s}` (use f32, bf16 or auto)")),
         }
     }
 }

@@ -24,8 +24,8 @@ pub use policy::{Observation, RobotChunk, RobotPolicy};
 pub use autohorizon::runner::{ChunkPolicy, ChunkRunner};
 pub use autohorizon::strategy::{ChunkRequest, HorizonStrategy, PredictedChunk, Strategy};
 pub use vla_policy::{
-    retain_freed_buffers, AttentionCapture, Device, Intervention, PolicyError, Precision,
-    StepSelection,
+    cpu_level, retain_freed_buffers, AttentionCapture, CpuLevel, Device, Intervention, PolicyError,
+    Precision, StepSelection,
 };
 pub use vla_preprocess::{load_image, RgbImage};
 pub use vla_server::{ServeConfig, Server, ShutdownHandle};

@@ -10,7 +10,7 @@ use std::arch::x86_64::*;
 
 use half::bf16;
 
-use super::tiling::{KC_BYTES, MR, NR};
+use super::tiling::{column_block, MR, NR};
 
 /// Sums each of four vectors' 16 lanes: `[Σa, Σb, Σc, Σd]`.
 #[inline]
@@ -58,38 +58,6 @@ unsafe fn store_tile<const R: usize, const C: usize>(
             *out = if add { *out + v } else { v };
         }
     }
-}
-
-macro_rules! dispatch_tile {
-    ($kernel:ident, $r:expr, $c:expr, $($args:expr),*) => {
-        match ($r, $c) {
-            (6, 4) => $kernel::<6, 4>($($args),*),
-            (6, 3) => $kernel::<6, 3>($($args),*),
-            (6, 2) => $kernel::<6, 2>($($args),*),
-            (6, 1) => $kernel::<6, 1>($($args),*),
-            (5, 4) => $kernel::<5, 4>($($args),*),
-            (5, 3) => $kernel::<5, 3>($($args),*),
-            (5, 2) => $kernel::<5, 2>($($args),*),
-            (5, 1) => $kernel::<5, 1>($($args),*),
-            (4, 4) => $kernel::<4, 4>($($args),*),
-            (4, 3) => $kernel::<4, 3>($($args),*),
-            (4, 2) => $kernel::<4, 2>($($args),*),
-            (4, 1) => $kernel::<4, 1>($($args),*),
-            (3, 4) => $kernel::<3, 4>($($args),*),
-            (3, 3) => $kernel::<3, 3>($($args),*),
-            (3, 2) => $kernel::<3, 2>($($args),*),
-            (3, 1) => $kernel::<3, 1>($($args),*),
-            (2, 4) => $kernel::<2, 4>($($args),*),
-            (2, 3) => $kernel::<2, 3>($($args),*),
-            (2, 2) => $kernel::<2, 2>($($args),*),
-            (2, 1) => $kernel::<2, 1>($($args),*),
-            (1, 4) => $kernel::<1, 4>($($args),*),
-            (1, 3) => $kernel::<1, 3>($($args),*),
-            (1, 2) => $kernel::<1, 2>($($args),*),
-            (1, 1) => $kernel::<1, 1>($($args),*),
-            _ => unreachable!("tile larger than {MR} × {NR}"),
-        }
-    };
 }
 
 /// One R × C tile of f32 dot products over the full K.
@@ -249,82 +217,15 @@ unsafe fn tile_bf16_widened<const R: usize, const C: usize>(
     store_tile::<R, C>(&acc, y, ldy, add);
 }
 
-/// The blocking both element types share: output columns n0..n1 (weight rows) of every
-/// activation row, K cut into slices of `kc` so that an activation tile stays in L1 while
-/// the block's weight rows (in L2) pass it; the first slice stores its sums, the others
-/// add theirs. A macro rather than a function taking the tile kernel, because the closure
-/// version is slower (the kernel call is no longer inlined per tile shape).
-macro_rules! for_each_tile {
-    ($kernel:ident, $x:expr, $w:expr, $y:expr, $m:expr, $n:expr, $k:expr, $n0:expr, $n1:expr, $kc:expr) => {{
-        let (x, w, y, m, n, k, kc) = ($x, $w, $y, $m, $n, $k, $kc);
-        for k0 in (0..k).step_by(kc) {
-            let kl = kc.min(k - k0);
-            for i in (0..m).step_by(MR) {
-                let r = MR.min(m - i);
-                for j in ($n0..$n1).step_by(NR) {
-                    let c = NR.min($n1 - j);
-                    dispatch_tile!(
-                        $kernel,
-                        r,
-                        c,
-                        x.add(i * k + k0),
-                        w.add(j * k + k0),
-                        y.add(i * n + j),
-                        kl,
-                        k,
-                        n,
-                        k0 > 0
-                    );
-                }
-            }
-        }
-    }};
-}
-
-/// Output columns n0..n1 (weight rows) of every activation row, f32 weights.
-#[allow(clippy::too_many_arguments)]
-pub unsafe fn block_f32(
-    x: &[f32],
-    w: &[f32],
-    y: *mut f32,
-    m: usize,
-    n: usize,
-    k: usize,
-    n0: usize,
-    n1: usize,
-) {
-    let (x, w) = (x.as_ptr(), w.as_ptr());
-    for_each_tile!(tile_f32, x, w, y, m, n, k, n0, n1, KC_BYTES / 4);
-}
-
-/// The same for bf16 weights with AVX512-BF16 (activations already rounded to bf16).
-#[allow(clippy::too_many_arguments)]
-pub unsafe fn block_bf16(
-    x: &[bf16],
-    w: &[bf16],
-    y: *mut f32,
-    m: usize,
-    n: usize,
-    k: usize,
-    n0: usize,
-    n1: usize,
-) {
-    let (x, w) = (x.as_ptr() as *const u16, w.as_ptr() as *const u16);
-    for_each_tile!(tile_bf16, x, w, y, m, n, k, n0, n1, KC_BYTES / 2);
-}
-
-/// The same for bf16 weights on plain AVX-512F (activations already rounded to bf16).
-#[allow(clippy::too_many_arguments)]
-pub unsafe fn block_bf16_widened(
-    x: &[bf16],
-    w: &[bf16],
-    y: *mut f32,
-    m: usize,
-    n: usize,
-    k: usize,
-    n0: usize,
-    n1: usize,
-) {
-    let (x, w) = (x.as_ptr() as *const u16, w.as_ptr() as *const u16);
-    for_each_tile!(tile_bf16_widened, x, w, y, m, n, k, n0, n1, KC_BYTES / 2);
-}
+column_block!(
+    /// Output columns n0..n1 of every activation row, f32 weights.
+    block_f32, f32, f32, tile_f32
+);
+column_block!(
+    /// The same for bf16 weights with AVX512-BF16 (activations already rounded to bf16).
+    block_bf16, bf16, u16, tile_bf16
+);
+column_block!(
+    /// The same for bf16 weights on plain AVX-512F (activations already rounded to bf16).
+    block_bf16_widened, bf16, u16, tile_bf16_widened
+);

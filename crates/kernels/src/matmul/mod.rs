@@ -3,9 +3,11 @@
 //! copied to multiply.
 //!
 //! Two element types share one blocking scheme ([`tiling`]):
-//! * f32 weights (the parity mode): AVX-512F FMAs, 16 products per instruction;
+//! * f32 weights (the parity mode): AVX-512F FMAs, 16 products per instruction (AVX2 + FMA:
+//!   8, `avx2.rs`; aarch64 NEON: 4, `neon.rs`);
 //! * bf16 weights: activations rounded to bf16 once per call, then AVX512-BF16 `vdpbf16ps`
-//!   (32 bf16 products summed pairwise into 16 f32 lanes per instruction), f32 accumulation.
+//!   (32 bf16 products summed pairwise into 16 f32 lanes per instruction), f32 accumulation;
+//!   without AVX512-BF16, the f32 kernel's FMAs on bf16 values widened in registers.
 //!
 //! Both are dot-product kernels over a 6 × 4 tile of (activation row, weight row) pairs:
 //! 10 loads feed 24 multiply-adds per K-step (24 accumulators, 4 weight registers and one
@@ -18,8 +20,8 @@
 //! instead (`crate::amx`): same bf16 products, f32 sums, a different summation order. Many
 //! f32 rows go through the `gemm` crate's packed kernels ([`packed`]).
 //!
-//! Without AVX-512 (or AVX512-BF16) at run time, a portable scalar kernel computes the same
-//! sums; [`Backend::detect_f32`] / [`Backend::detect_bf16`] say which one runs.
+//! Without any of these vector units at run time (or below a `VLA_CPU` cap), a portable
+//! scalar kernel computes the same sums; [`Backend::detect_f32`] / [`Backend::detect_bf16`] say which one runs.
 //!
 //! [`AMX_MIN_ROWS`]: crate::dispatch::AMX_MIN_ROWS
 
@@ -33,15 +35,19 @@ use contract::{add_bias, check};
 use tiling::for_each_column_block;
 
 #[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(target_arch = "x86_64")]
 mod avx512;
 mod contract;
+#[cfg(target_arch = "aarch64")]
+mod neon;
 pub mod packed;
 mod scalar;
 #[cfg(test)]
 mod tests;
 mod tiling;
 
-pub use packed::{f32_packed_into, gemm_strided, matmul_f32_packed, Strided};
+pub use packed::{bf16_packed_into, f32_packed_into, gemm_strided, matmul_f32_packed, Strided};
 
 /// `y (m × n) = x (m × k) · wᵀ`, `w` is (n × k) f32, all row-major; `bias` (n) is added.
 pub fn matmul_f32(
@@ -93,6 +99,10 @@ pub fn f32_into(
                 match backend {
                     #[cfg(target_arch = "x86_64")]
                     Backend::Avx512 => avx512::block_f32(x, w, out, m, n, k, n0, n1),
+                    #[cfg(target_arch = "x86_64")]
+                    Backend::Avx2 => avx2::block_f32(x, w, out, m, n, k, n0, n1),
+                    #[cfg(target_arch = "aarch64")]
+                    Backend::Neon => neon::block_f32(x, w, out, m, n, k, n0, n1),
                     _ => scalar::block(x, w, out, m, n, k, n0, n1, |v: &f32| *v),
                 }
             }
@@ -158,6 +168,9 @@ pub fn bf16_into(
     check(x.len(), w.len(), bias.map(<[f32]>::len), y.len, m, n, k);
     // Asked for a kernel the machine does not have: the next one down computes the same sums.
     let backend = backend.usable();
+    // Only AMX reads the repacked weights.
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = prepacked;
     if m == 0 || n == 0 || k == 0 {
         y.zero();
     } else {
@@ -179,6 +192,10 @@ pub fn bf16_into(
                     Backend::Avx512Bf16 => avx512::block_bf16(&xb, w, out, m, n, k, n0, n1),
                     #[cfg(target_arch = "x86_64")]
                     Backend::Avx512 => avx512::block_bf16_widened(&xb, w, out, m, n, k, n0, n1),
+                    #[cfg(target_arch = "x86_64")]
+                    Backend::Avx2 => avx2::block_bf16_widened(&xb, w, out, m, n, k, n0, n1),
+                    #[cfg(target_arch = "aarch64")]
+                    Backend::Neon => neon::block_bf16_widened(&xb, w, out, m, n, k, n0, n1),
                     _ => scalar::block(&xb, w, out, m, n, k, n0, n1, |v: &bf16| v.to_f32()),
                 }
             }
@@ -212,7 +229,10 @@ impl AmxWeights {
             packed: crate::amx::PackedWeights::new(w, n, k),
         });
         #[cfg(not(target_arch = "x86_64"))]
-        return None;
+        {
+            let _ = (w, n, k);
+            None
+        }
     }
 }
 

@@ -1,12 +1,25 @@
 //! The `gemm` crate's packed f32 kernels (the ones candle's matmul uses), called directly:
 //! for many rows they beat the dot-product tiles (`cargo bench -p vla-benches --bench matmul`
 //! compares the two and candle's matmul in one run), and the CPU attention runs its strided
-//! products on them.
+//! products on them. bf16 weights on CPUs without AMX reach them widened, block by block
+//! ([`bf16_packed_into`]): at hundreds of rows the widening is a few percent of the products,
+//! and the packed kernels beat every bf16 dot-product tile there, `vdpbf16ps` included.
 
+use std::mem::MaybeUninit;
+
+use half::bf16;
+use rayon::prelude::*;
+
+use crate::bf16::to_bf16;
 use crate::dispatch::threads;
 use crate::output::Output;
 
 use super::contract::{add_bias, check};
+
+/// Weight rows × K of one block [`bf16_packed_into`] widens: 2 MiB of f32, which stays in L2
+/// for the packed kernel to read, with rows enough that its per-call packing of the
+/// activations is a small part of the products.
+const WIDENED_BLOCK: (usize, usize) = (512, 1024);
 
 /// `y (m × n) = x (m × k) · wᵀ (+ bias)` on the packed kernels.
 pub fn matmul_f32_packed(
@@ -54,6 +67,91 @@ pub fn f32_packed_into(
     }
     // SAFETY: gemm wrote all of y (or it was zeroed).
     add_bias(unsafe { y.written() }, bias, n);
+}
+
+/// `y (m × n) = x (m × k) · wᵀ (+ bias)` with `w` (n × k) bf16, as [`super::matmul_bf16`]
+/// computes it — `x` rounded to bf16, products summed in f32 — on the packed f32 kernels:
+/// blocks of weight rows are widened to f32 (exactly) and multiplied in turn, and the rounded
+/// activations are held as f32. Products of two bf16 are exact in f32, so only the summation
+/// order differs from the dot-product kernels.
+pub fn bf16_packed_into(
+    x: &[f32],
+    w: &[bf16],
+    bias: Option<&[f32]>,
+    y: Output,
+    m: usize,
+    n: usize,
+    k: usize,
+) {
+    let (rows, depth) = WIDENED_BLOCK;
+    bf16_packed_in_blocks(x, w, bias, y, m, n, k, (rows, depth))
+}
+
+/// [`bf16_packed_into`] with blocks of `rows` weight rows × `depth` of K (tests use small
+/// ones).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn bf16_packed_in_blocks(
+    x: &[f32],
+    w: &[bf16],
+    bias: Option<&[f32]>,
+    mut y: Output,
+    m: usize,
+    n: usize,
+    k: usize,
+    (rows, depth): (usize, usize),
+) {
+    check(x.len(), w.len(), bias.map(<[f32]>::len), y.len, m, n, k);
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        y.zero();
+    } else {
+        let xr: Vec<f32> = to_bf16(x).into_iter().map(widen).collect();
+        let (rows, depth) = (rows.clamp(1, n), depth.clamp(1, k));
+        // Every block is written before it is read: no zero-filling.
+        let mut widened: Vec<f32> = Vec::with_capacity(rows * depth);
+        for n0 in (0..n).step_by(rows) {
+            let n1 = (n0 + rows).min(n);
+            for k0 in (0..k).step_by(depth) {
+                let kl = depth.min(k - k0);
+                let block = &mut widened.spare_capacity_mut()[..(n1 - n0) * kl];
+                block
+                    .par_chunks_mut(kl)
+                    .zip(w[n0 * k..n1 * k].par_chunks(k))
+                    .for_each(|(o, row)| {
+                        for (o, &v) in o.iter_mut().zip(&row[k0..k0 + kl]) {
+                            o.write(widen(v));
+                        }
+                    });
+                // SAFETY: the loop above wrote every element of the block.
+                let block = unsafe { &*(block as *const [MaybeUninit<f32>] as *const [f32]) };
+                // y's columns n0..n1 (row stride n) get x's columns k0..k0+kl times the block
+                // (k-major, so column-major as wᵀ); the first K-block stores, the others add.
+                // SAFETY: the strides address only y's columns n0..n1 (m × n, checked), x's
+                // m × k values and the block's (n1 − n0) × kl.
+                unsafe {
+                    gemm_strided(
+                        (m, n1 - n0, kl),
+                        Strided::row_major(y.ptr.add(n0), n),
+                        Strided::row_major(xr.as_ptr().add(k0), k),
+                        Strided::column_major(block.as_ptr(), kl),
+                        k0 > 0,
+                        true,
+                    );
+                }
+            }
+        }
+    }
+    // SAFETY: gemm wrote every column block of y (or it was zeroed).
+    add_bias(unsafe { y.written() }, bias, n);
+}
+
+/// A bf16 value as f32: its 16 bits are the f32's upper half (exact; NaNs stay NaNs). The
+/// shift compiles to vector code, which `bf16::to_f32`'s NaN branch keeps from happening.
+#[inline]
+fn widen(v: bf16) -> f32 {
+    f32::from_bits((v.to_bits() as u32) << 16)
 }
 
 /// A matrix operand given by its first element and its row and column strides (elements).

@@ -1,7 +1,6 @@
 //! The kernels against a triple loop in f64, and the paths against each other.
 
 use super::*;
-use crate::bf16::round_into_bf16;
 
 /// Deterministic values in [-1, 1).
 fn values(len: usize, seed: u64) -> Vec<f32> {
@@ -53,6 +52,34 @@ fn max_err(got: &[f32], want: &[f64], k: usize) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// The kernel tests below run every kernel in `available_*`: those lists must hold every
+/// kernel this CPU has within the `VLA_CPU` cap, or a kernel would go untested.
+#[test]
+fn the_tests_cover_every_kernel_this_cpu_has() {
+    use crate::cpu::{cpu_cap, CpuLevel};
+    let cap = cpu_cap().unwrap_or(CpuLevel::Amx);
+    let (f32s, bf16s) = (Backend::available_f32(), Backend::available_bf16());
+    assert!(f32s.contains(&Backend::Scalar) && bf16s.contains(&Backend::Scalar));
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::is_x86_feature_detected as has;
+        if cap >= CpuLevel::Avx2 && has!("avx2") && has!("fma") {
+            assert!(f32s.contains(&Backend::Avx2) && bf16s.contains(&Backend::Avx2));
+        }
+        let avx512 = has!("avx512f") && has!("avx512bw") && has!("avx512vl") && has!("avx512dq");
+        if cap >= CpuLevel::Avx512 && avx512 {
+            assert!(f32s.contains(&Backend::Avx512) && bf16s.contains(&Backend::Avx512));
+        }
+        if cap >= CpuLevel::Avx512Bf16 && avx512 && has!("avx512bf16") {
+            assert!(bf16s.contains(&Backend::Avx512Bf16));
+        }
+    }
+    #[cfg(target_arch = "aarch64")]
+    if cap >= CpuLevel::Neon {
+        assert!(f32s.contains(&Backend::Neon) && bf16s.contains(&Backend::Neon));
+    }
+}
+
 #[test]
 fn f32_kernels_match_the_triple_loop() {
     for &(m, n, k) in SHAPES {
@@ -67,7 +94,7 @@ fn f32_kernels_match_the_triple_loop() {
             n,
             k,
         );
-        for backend in [Backend::Scalar, Backend::detect_f32()] {
+        for backend in Backend::available_f32() {
             let mut y = vec![f32::NAN; m * n];
             matmul_f32_with(backend, &x, &w, Some(&bias), &mut y, m, n, k);
             let err = max_err(&y, &want, k);
@@ -103,6 +130,18 @@ fn bf16_kernels_match_the_triple_loop_on_rounded_inputs() {
             assert!(
                 err < 1e-6,
                 "{backend:?} bf16 ({m}, {n}, {k}): scaled error {err}"
+            );
+        }
+        // Widened onto the packed kernels: in one block, and in blocks of weight rows × K
+        // that leave ragged ends.
+        for block in [(n, k), (1, k), (7, 5), (3, 64)] {
+            let mut y = vec![f32::NAN; m * n];
+            let out = Output::from(&mut y[..]);
+            packed::bf16_packed_in_blocks(&x, &w, None, out, m, n, k, block);
+            let err = max_err(&y, &want, k);
+            assert!(
+                err < 1e-6,
+                "packed bf16 in blocks of {block:?} ({m}, {n}, {k}): scaled error {err}"
             );
         }
     }
@@ -168,12 +207,20 @@ fn vector_bf16_rounding_equals_the_scalar_one() {
     ];
     bits.extend((0..100_003u32).map(|i| i.wrapping_mul(2_654_435_761)));
     let src: Vec<f32> = bits.iter().map(|&b| f32::from_bits(b)).collect();
-    for len in [0, 1, 15, 16, 17, src.len()] {
-        let mut got = vec![bf16::ZERO; len];
-        round_into_bf16(&src[..len], &mut got);
-        for (g, &v) in got.iter().zip(&src) {
-            let want = bf16::from_f32(v);
-            assert_eq!(g.to_bits(), want.to_bits(), "{:#010x}", v.to_bits());
+    use crate::cpu::CpuLevel;
+    for level in [CpuLevel::Scalar, CpuLevel::Avx2, CpuLevel::Avx512] {
+        for len in [0, 1, 7, 8, 9, 15, 16, 17, src.len()] {
+            let mut got = vec![bf16::ZERO; len];
+            crate::bf16::round_into_bf16_at(level, &src[..len], &mut got);
+            for (g, &v) in got.iter().zip(&src) {
+                let want = bf16::from_f32(v);
+                assert_eq!(
+                    g.to_bits(),
+                    want.to_bits(),
+                    "{level:?}: {:#010x}",
+                    v.to_bits()
+                );
+            }
         }
     }
 }
@@ -188,7 +235,7 @@ fn an_empty_k_gives_the_bias() {
     let want: Vec<f32> = (0..m * n).map(|i| bias[i % n]).collect();
     let w: Vec<bf16> = Vec::new();
     let mut runs: Vec<(&str, Vec<f32>)> = Vec::new();
-    for backend in [Backend::Scalar, Backend::detect_f32()] {
+    for backend in Backend::available_f32() {
         let mut y = vec![f32::NAN; m * n];
         matmul_f32_with(backend, &[], &[], Some(&bias), &mut y, m, n, 0);
         runs.push(("f32", y));
@@ -196,6 +243,9 @@ fn an_empty_k_gives_the_bias() {
     let mut y = vec![f32::NAN; m * n];
     matmul_f32_packed(&[], &[], Some(&bias), &mut y, m, n, 0);
     runs.push(("f32 packed", y));
+    let mut y = vec![f32::NAN; m * n];
+    bf16_packed_into(&[], &w, Some(&bias), Output::from(&mut y[..]), m, n, 0);
+    runs.push(("bf16 packed", y));
     for backend in Backend::available_bf16() {
         let mut y = vec![f32::NAN; m * n];
         matmul_bf16_with(backend, &[], &w, Some(&bias), &mut y, m, n, 0);
