@@ -57,9 +57,10 @@ pub struct InferArgs {
     noise: Option<PathBuf>,
     #[command(flatten)]
     checkpoint: CheckpointArgs,
-    /// f32 (parity with the reference) or bf16.
+    /// f32 (parity with the reference), bf16, or auto (bf16 where this CPU's bf16 kernels are
+    /// at least as fast as f32's, else f32).
     #[arg(long, default_value = "f32")]
-    precision: Precision,
+    pub(crate) precision: Precision,
     /// Attention intervention at every expert layer and step: mask-lang | var-l:ALPHA.
     #[arg(long)]
     intervention: Option<Intervention>,
