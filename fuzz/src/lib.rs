@@ -33,8 +33,7 @@ pub fn scratch(name: &str, files: &[&str]) -> PathBuf {
         for f in files {
             let from = repo().join(f);
             let to = dir.join(from.file_name().expect("a file"));
-            std::fs::copy(&from, &to)
-                .unwrap_or_else(|e| panic!("{}: {e}", from.display()));
+            std::fs::copy(&from, &to).unwrap_or_else(|e| panic!("{}: {e}", from.display()));
         }
     }
     dir

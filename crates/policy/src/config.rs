@@ -141,6 +141,12 @@ fn gemma_variant(
     }
 }
 
+/// The largest size any config entry may give. Gemma's vocabulary, 257 152, is the largest in
+/// a π0.5 checkpoint; with every size at most 2^20 no product of the few sizes a tensor shape
+/// is made of overflows (fuzzing a debug build: `"num_heads": 18446744073709551615` panicked
+/// computing heads × head_dim).
+pub const MAX_CONFIG_SIZE: usize = 1 << 20;
+
 impl ModelConfig {
     pub fn from_file(path: &Path) -> Result<Self, CheckpointError> {
         let text = std::fs::read_to_string(path).map_err(|source| CheckpointError::Io {
@@ -245,7 +251,38 @@ impl ModelConfig {
     /// Checks the sizes that must agree for the model to be computable at all, so that a bad
     /// file fails here with a sentence rather than deep inside a matmul.
     fn validate(&self) -> Result<(), String> {
-        let (v, e) = (&self.vlm, &self.expert);
+        let (v, e, vis) = (&self.vlm, &self.expert, &self.vision);
+        let sizes = [
+            ("vlm.width", v.width),
+            ("vlm.depth", v.depth),
+            ("vlm.mlp_dim", v.mlp_dim),
+            ("vlm.num_heads", v.num_heads),
+            ("vlm.num_kv_heads", v.num_kv_heads),
+            ("vlm.head_dim", v.head_dim),
+            ("expert.width", e.width),
+            ("expert.depth", e.depth),
+            ("expert.mlp_dim", e.mlp_dim),
+            ("expert.num_heads", e.num_heads),
+            ("expert.num_kv_heads", e.num_kv_heads),
+            ("expert.head_dim", e.head_dim),
+            ("vision.hidden_size", vis.hidden_size),
+            ("vision.intermediate_size", vis.intermediate_size),
+            ("vision.num_hidden_layers", vis.num_hidden_layers),
+            ("vision.num_attention_heads", vis.num_attention_heads),
+            ("vision.patch_size", vis.patch_size),
+            ("vision.image_size", vis.image_size),
+            ("chunk_size", self.chunk_size),
+            ("max_action_dim", self.max_action_dim),
+            ("max_state_dim", self.max_state_dim),
+            ("num_inference_steps", self.num_inference_steps),
+            ("tokenizer_max_length", self.tokenizer_max_length),
+            ("vocab_size", self.vocab_size),
+        ];
+        if let Some((name, n)) = sizes.iter().find(|(_, n)| *n > MAX_CONFIG_SIZE) {
+            return Err(format!(
+                "{name} is {n}, above {MAX_CONFIG_SIZE}, the largest size this engine accepts"
+            ));
+        }
         let positive = [
             ("vlm.width", v.width),
             ("vlm.depth", v.depth),
@@ -325,6 +362,21 @@ mod tests {
         let bad_feature =
             r#"{"input_features": {"observation.state": {"type": "STATE", "shape": [-1]}}}"#;
         assert!(error_of(bad_feature).contains("input_features.observation.state.shape"));
+    }
+
+    #[test]
+    fn sizes_too_large_to_multiply_are_refused() {
+        let huge = format!(
+            r#"{{"architecture": {{"vlm": {{{}}}}}}}"#,
+            VLM.replace(r#""num_heads": 2"#, r#""num_heads": 18446744073709551615"#)
+        );
+        let e = error_of(&huge);
+        assert!(
+            e.contains("vlm.num_heads is 18446744073709551615, above 1048576"),
+            "{e}"
+        );
+        let e = error_of(r#"{"image_resolution": [4294967296, 4294967296]}"#);
+        assert!(e.contains("vision.image_size is 4294967296"), "{e}");
     }
 
     #[test]

@@ -232,8 +232,21 @@ fn fuzz_checkpoint_config() {
     .unwrap();
     let seeds = vec![read(&fixture_dir().join("config.json"))];
     let target = tmp.path.join("config.json");
+    // A debug build (overflow checks) of this test, ten times the cases, found a config whose
+    // head count made heads x head_dim overflow while the model was built.
+    let regressions: Vec<(&str, Vec<u8>)> = vec![("num_heads 2^64-1", {
+        let t = String::from_utf8(seeds[0].clone()).unwrap();
+        let at = t.find("\"num_heads\": ").expect("fixture has num_heads");
+        let end = at + t[at..].find(',').unwrap();
+        format!(
+            "{}\"num_heads\": 18446744073709551615{}",
+            &t[..at],
+            &t[end..]
+        )
+        .into_bytes()
+    })];
     let seed = 0x5eed_c0ad;
-    let inputs = corpus(seed, cases(1000), &seeds, &[], |rng| {
+    let inputs = corpus(seed, cases(1000), &seeds, &regressions, |rng| {
         mutate_json(rng, &seeds)
     });
     run_cases("policy/config.json+load", seed, inputs, |bytes| {
