@@ -76,3 +76,5 @@ for t in "${targets[@]}"; do
     corpus=$(ls "corpus/$t" | wc -l)
     printf '%-24s %10s %8s %8s %s\n' "$t" "$runs" "$rate" "$corpus" "$result"
 done
+# the scratch checkpoints the targets write their cases into (fuzz/src/lib.rs)
+rm -rf /dev/shm/vla-fuzz-* "${TMPDIR:-/tmp}"/vla-fuzz-*
