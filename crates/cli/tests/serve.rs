@@ -41,19 +41,7 @@ struct ServerGuard {
 
 impl ServerGuard {
     fn start(extra: &[&str]) -> ServerGuard {
-        let mut child = Command::new(BIN)
-            .arg("serve")
-            .arg("--model")
-            .arg(checkpoint())
-            .arg("--tokenizer")
-            .arg(tokenizer())
-            .args(["--host", "127.0.0.1", "--port", "0"])
-            .args(extra)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("spawn vla serve");
+        let mut child = spawn_serve(extra);
         let stderr = child.stderr.take().unwrap();
         let mut guard = ServerGuard {
             child: Some(child),
@@ -97,18 +85,41 @@ impl ServerGuard {
             .status()
             .expect("kill");
         assert!(ok.success());
-        let deadline = Instant::now() + Duration::from_secs(10);
-        loop {
-            if let Some(status) = child.try_wait().unwrap() {
-                return status;
-            }
-            if Instant::now() > deadline {
-                let _ = child.kill();
-                let _ = child.wait();
-                panic!("vla serve did not stop within 10 s of SIGTERM");
-            }
-            std::thread::sleep(Duration::from_millis(50));
+        exit_within(&mut child, Duration::from_secs(10))
+            .expect("vla serve did not stop within 10 s of SIGTERM")
+    }
+}
+
+/// `vla serve` of the tiny checkpoint on an ephemeral loopback port, stderr piped.
+fn spawn_serve(extra: &[&str]) -> Child {
+    Command::new(BIN)
+        .arg("serve")
+        .arg("--model")
+        .arg(checkpoint())
+        .arg("--tokenizer")
+        .arg(tokenizer())
+        .args(["--host", "127.0.0.1", "--port", "0"])
+        .args(extra)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn vla serve")
+}
+
+/// The exit status of `child` if it exits within `limit`; else it is killed and reaped.
+fn exit_within(child: &mut Child, limit: Duration) -> Option<std::process::ExitStatus> {
+    let deadline = Instant::now() + limit;
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return Some(status);
         }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
     }
 }
 
@@ -482,30 +493,9 @@ fn bad_requests_get_a_reason_and_the_next_client_is_served() {
 /// error before the model is loaded, naming the setting.
 #[test]
 fn max_pending_requests_of_zero_is_refused_at_start() {
-    let mut child = Command::new(BIN)
-        .arg("serve")
-        .arg("--model")
-        .arg(checkpoint())
-        .arg("--tokenizer")
-        .arg(tokenizer())
-        .args(["--port", "0", "--max-pending-requests", "0"])
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn vla serve");
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("vla serve --max-pending-requests 0 started serving");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let mut child = spawn_serve(&["--max-pending-requests", "0"]);
+    let status = exit_within(&mut child, Duration::from_secs(60))
+        .expect("vla serve --max-pending-requests 0 started serving");
     let mut stderr = String::new();
     std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
     assert!(!status.success());

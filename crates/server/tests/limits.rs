@@ -77,14 +77,19 @@ fn send(ws: &mut Client, id: f32, prompt: &str) {
         .expect("send");
 }
 
+/// Send a `hold…` request and wait until the worker runs it.
+fn hold(ws: &mut Client, id: f32, prompt: &str, entered: &Receiver<()>) {
+    send(ws, id, prompt);
+    entered
+        .recv_timeout(Duration::from_secs(10))
+        .expect("worker runs the held request");
+}
+
 #[test]
 fn a_storm_past_max_pending_requests_is_refused_with_the_bound_named() {
     let (srv, entered, release) = start_gated(|c| c.max_pending_requests = 3);
     let (mut held, _) = connect(srv.addr);
-    send(&mut held, 1.0, "hold");
-    entered
-        .recv_timeout(Duration::from_secs(10))
-        .expect("worker runs the held request");
+    hold(&mut held, 1.0, "hold", &entered);
 
     // Three more requests for the two places left: exactly one is refused, at once (the
     // others wait behind the held one, so the first answer to arrive is the refusal).
@@ -157,10 +162,7 @@ fn a_storm_past_max_pending_requests_is_refused_with_the_bound_named() {
 fn a_client_pipelining_past_max_pipelined_requests_is_refused() {
     let (srv, entered, release) = start_gated(|c| c.max_pipelined_requests = 2);
     let (mut ws, _) = connect(srv.addr);
-    send(&mut ws, 1.0, "hold");
-    entered
-        .recv_timeout(Duration::from_secs(10))
-        .expect("worker runs the held request");
+    hold(&mut ws, 1.0, "hold", &entered);
     for id in [2.0, 3.0, 4.0] {
         send(&mut ws, id, "");
     }
@@ -175,10 +177,7 @@ fn a_client_pipelining_past_max_pipelined_requests_is_refused() {
 
     // Up to the bound, pipelined requests are answered in order.
     let (mut ws, _) = connect(srv.addr);
-    send(&mut ws, 10.0, "hold");
-    entered
-        .recv_timeout(Duration::from_secs(10))
-        .expect("worker runs the held request");
+    hold(&mut ws, 10.0, "hold", &entered);
     send(&mut ws, 11.0, "");
     send(&mut ws, 12.0, "");
     release.send(()).unwrap();
@@ -198,10 +197,7 @@ fn a_failing_or_panicking_request_does_not_poison_the_ones_queued_behind_it() {
         ("hold:fail", "gated request fails"),
     ] {
         let (mut failing, _) = connect(srv.addr);
-        send(&mut failing, 1.0, prompt);
-        entered
-            .recv_timeout(Duration::from_secs(10))
-            .expect("worker runs the failing request");
+        hold(&mut failing, 1.0, prompt, &entered);
         // Sent while the failing request runs (the pause lets them reach the queue), so they
         // are answered after it fails.
         let queued: Vec<_> = [2.0f32, 3.0]

@@ -105,6 +105,18 @@ fn expect_refusal(ws: &mut Ws, code: u16, want: &str) -> Result<(), String> {
     Ok(())
 }
 
+/// `frame` on a new connection must get the error form with `code` and a reason holding `want`.
+fn refused(
+    addr: std::net::SocketAddr,
+    frame: Message,
+    code: u16,
+    want: &str,
+) -> Result<(), String> {
+    let mut ws = connect(addr, true)?;
+    ws.send(frame).map_err(|e| format!("send: {e}"))?;
+    expect_refusal(&mut ws, code, want)
+}
+
 /// Run one fault as client `client`; `seq` numbers its well-formed requests.
 pub fn inject(
     fault: Fault,
@@ -166,33 +178,29 @@ pub fn inject(
             round_trip(shared, &mut ws, &req)?;
         }
         Fault::Oversized => {
-            let mut ws = connect(addr, true)?;
             let n = shared.max_message_bytes + 1 + rng.below(shared.max_message_bytes / 2);
-            ws.send(Message::binary(vec![0x80; n]))
-                .map_err(|e| format!("send: {e}"))?;
-            expect_refusal(
-                &mut ws,
+            let frame = Message::binary(vec![0x80; n]);
+            refused(
+                addr,
+                frame,
                 close_code::MESSAGE_TOO_BIG,
                 "exceeds the server limit",
             )?;
         }
         Fault::Truncated => {
-            let mut ws = connect(addr, true)?;
             let req = next(rng);
             let cut = 1 + rng.below(req.bytes.len() - 1);
-            ws.send(Message::binary(req.bytes[..cut].to_vec()))
-                .map_err(|e| format!("send: {e}"))?;
-            expect_refusal(&mut ws, close_code::INVALID_PAYLOAD, "msgpack")?;
+            let frame = Message::binary(req.bytes[..cut].to_vec());
+            refused(addr, frame, close_code::INVALID_PAYLOAD, "msgpack")?;
         }
         Fault::Malformed => {
-            let mut ws = connect(addr, true)?;
             // 0xc1 is the one byte msgpack never uses
             let mut junk = vec![0xc1];
             junk.extend((0..rng.below(64)).map(|_| rng.next_u64() as u8));
-            ws.send(Message::binary(junk))
-                .map_err(|e| format!("send: {e}"))?;
-            expect_refusal(
-                &mut ws,
+            let frame = Message::binary(junk);
+            refused(
+                addr,
+                frame,
                 close_code::INVALID_PAYLOAD,
                 "invalid msgpack at byte 0",
             )?;
@@ -213,11 +221,10 @@ pub fn inject(
             }
         }
         Fault::TextFrame => {
-            let mut ws = connect(addr, true)?;
-            ws.send(Message::text("{\"observation\": 1}"))
-                .map_err(|e| format!("send: {e}"))?;
-            expect_refusal(
-                &mut ws,
+            let frame = Message::text("{\"observation\": 1}");
+            refused(
+                addr,
+                frame,
                 close_code::UNSUPPORTED_DATA,
                 "expected a binary msgpack frame",
             )?;
