@@ -1,5 +1,6 @@
 //! `vla bench`: chunk latency split into vision, prefix (language model), denoising and the
-//! horizon decision; attention-capture overhead; peak resident memory; cold and warm load.
+//! horizon decision; attention-capture overhead; peak resident memory; cold and warm load —
+//! for either model family (for GR00T the "prefix" is its backbone and VL self-attention).
 //!
 //! Every run executes, on the same inputs and noise: the vision tower alone, the full prefix
 //! pass (vision + language model; the language model's share is the difference), the
@@ -18,7 +19,8 @@ use autohorizon::alg::{autohorizon_from_capture, AutoHorizonConfig};
 use autohorizon::attention::CaptureShape;
 use candle_core::Device;
 use serde_json::{json, Value};
-use vla_policy::{Pi05, Precision, RawInputs, SampleOptions, StepSelection};
+use vla_policy::{Precision, SampleOptions, StepSelection};
+use vla_robot::{Model, ModelInputs, ModelSample};
 
 use crate::model_source;
 
@@ -27,9 +29,13 @@ pub struct BenchArgs {
     /// Checkpoint directory (config.json + model.safetensors).
     #[arg(long)]
     model: String,
-    /// Raw model inputs (image0…, image_mask0…, tokens, token_mask, noise) as safetensors.
+    /// Raw model inputs as safetensors: π0.5's image0…, image_mask0…, tokens, token_mask
+    /// [, noise]; GR00T's input_ids, pixel_values, state, embodiment_id [, noise].
     #[arg(long)]
     inputs: PathBuf,
+    /// GR00T only: Eagle 2.5's config.json (default: GR00T N1.5's).
+    #[arg(long, value_name = "CONFIG.json")]
+    eagle_config: Option<PathBuf>,
     /// Measured runs (after the warm-up).
     #[arg(long, default_value_t = 3)]
     runs: usize,
@@ -163,8 +169,8 @@ fn sync(device: &Device) -> Result<()> {
 }
 
 fn one_run(
-    model: &Pi05,
-    inputs: &RawInputs,
+    model: &Model,
+    inputs: &ModelInputs,
     noise: &candle_core::Tensor,
     on_first: bool,
 ) -> Result<Run> {
@@ -173,13 +179,12 @@ fn one_run(
     let step = config.capture_step;
 
     let started = Instant::now();
-    let images = model.embed_images(&inputs.prefix)?;
+    model.embed_images(inputs)?;
     sync(&device)?;
     let vision = ms(started);
-    drop(images);
 
     let started = Instant::now();
-    let prefix = model.encode_prefix(&inputs.prefix)?;
+    let prefix = model.encode(inputs)?;
     sync(&device)?;
     let prefix_ms = ms(started);
 
@@ -193,7 +198,7 @@ fn one_run(
         capture: StepSelection::Steps(vec![step]),
         intervention: None,
     };
-    let time_sample = |options: &SampleOptions| -> Result<(f64, vla_policy::Sample)> {
+    let time_sample = |options: &SampleOptions| -> Result<(f64, ModelSample)> {
         let started = Instant::now();
         let sample = model.sample(&prefix, noise, options)?;
         sync(&device)?;
@@ -244,7 +249,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
     // Cold: the first load in this process (whatever the page cache holds); warm: a second
     // load right after, with the checkpoint's pages now cached.
     let started = Instant::now();
-    let mut model = Pi05::load(&dir, args.precision, &device)?;
+    let eagle = args.eagle_config.as_deref();
+    let mut model = Model::load(&dir, eagle, args.precision, &device)?;
     let cold_ms = ms(started);
     let (peak_after_load, rss_after_load) = memory();
     let warm_ms = if args.no_warm_load {
@@ -252,19 +258,21 @@ pub fn run(args: BenchArgs) -> Result<()> {
     } else {
         drop(model);
         let started = Instant::now();
-        model = Pi05::load(&dir, args.precision, &device)?;
+        model = Model::load(&dir, eagle, args.precision, &device)?;
         Some(ms(started))
     };
 
-    let inputs = RawInputs::load(&args.inputs, &device)?;
-    let cfg = model.config();
-    let noise = match &inputs.noise {
-        Some(noise) => noise.clone(),
-        None => {
-            vla_policy::noise::standard_normal(0, (1, cfg.chunk_size, cfg.max_action_dim), &device)?
-        }
+    let raw = model.load_inputs(&args.inputs)?;
+    let inputs = raw.inputs;
+    let noise = match raw.noise {
+        Some(noise) => noise.narrow(0, 0, 1)?,
+        None => vla_policy::noise::standard_normal(
+            0,
+            (1, model.chunk_size(), model.action_width()),
+            &device,
+        )?,
     };
-    let steps = cfg.num_inference_steps;
+    let steps = model.num_steps();
 
     for i in 0..args.warmup {
         one_run(&model, &inputs, &noise, i % 2 == 1)?;
@@ -298,6 +306,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if args.json {
         let out = json!({
             "model": dir.display().to_string(),
+            "family": model.family().name(),
             "inputs": args.inputs.display().to_string(),
             "precision": format!("{:?}", args.precision).to_lowercase(),
             "device": args.device,
@@ -344,8 +353,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
         })
     };
     println!(
-        "vla bench · {} · {:?} · kernel {} · {} threads · {} runs (+{} warm-up)",
+        "vla bench · {} ({}) · {:?} · kernel {} · {} threads · {} runs (+{} warm-up)",
         dir.display(),
+        model.family().name(),
         args.precision,
         kernel,
         threads,

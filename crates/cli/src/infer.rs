@@ -8,8 +8,11 @@ use anyhow::{bail, Context, Result};
 use autohorizon::alg::AutoHorizonConfig;
 use autohorizon::strategy::{ChunkRequest, HorizonStrategy, PredictedChunk, Strategy};
 use candle_core::{Device, Tensor};
-use vla_policy::{AttentionCapture, ModelConfig, Pi05, RawInputs, SampleOptions};
-use vla_robot::{strategy_chunk, Intervention, Observation, Precision, RobotPolicy, StepSelection};
+use vla_policy::{AttentionCapture, SampleOptions};
+use vla_robot::{
+    strategy_chunk, Intervention, Model, Observation, PolicySpec, Precision, RobotPolicy,
+    StepSelection,
+};
 
 use crate::checkpoint_args::CheckpointArgs;
 use crate::output::{chunk_table, json_rows, write_safetensors, CAPTURED_STEPS_KEY, DUMP_TENSOR};
@@ -17,12 +20,17 @@ use crate::{model_source, npy, picture};
 
 #[derive(clap::Args)]
 pub struct InferArgs {
-    /// Checkpoint directory (config.json + model.safetensors).
+    /// Checkpoint directory (config.json + weights), π0.5 or GR00T N1.5 (its config says which).
     #[arg(long)]
     model: String,
-    /// Raw model inputs (image0…, image_mask0…, tokens, token_mask, noise) as safetensors.
+    /// Raw model inputs as safetensors: π0.5's image0…, image_mask0…, tokens, token_mask
+    /// [, noise]; GR00T's input_ids, pixel_values, state, embodiment_id [, noise].
     #[arg(long, conflicts_with_all = ["images", "prompt", "state"])]
     inputs: Option<PathBuf>,
+    /// GR00T with --inputs: Eagle 2.5's config.json (default: GR00T N1.5's; with images, the
+    /// Eagle processor directory's, see --tokenizer).
+    #[arg(long, value_name = "CONFIG.json", requires = "inputs")]
+    eagle_config: Option<PathBuf>,
     /// A camera image, `PATH` or `CAMERA=PATH`; repeat for several cameras (slot order).
     #[arg(long = "image", value_name = "[CAMERA=]PATH")]
     images: Vec<String>,
@@ -52,7 +60,8 @@ pub struct InferArgs {
     /// Seed of the flow-matching noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Noise as .npy, (chunk, max_action_dim) or (samples, chunk, max_action_dim).
+    /// Noise as .npy, (chunk, action width) or (samples, chunk, action width); the width is
+    /// π0.5's max_action_dim, GR00T's action_dim.
     #[arg(long, value_name = "FILE.npy")]
     noise: Option<PathBuf>,
     #[command(flatten)]
@@ -61,7 +70,7 @@ pub struct InferArgs {
     /// at least as fast as f32's, else f32).
     #[arg(long, default_value = "f32")]
     pub(crate) precision: Precision,
-    /// Attention intervention at every expert layer and step: mask-lang | var-l:ALPHA.
+    /// Attention intervention at every expert layer and step (π0.5): mask-lang | var-l:ALPHA.
     #[arg(long)]
     intervention: Option<Intervention>,
 }
@@ -70,10 +79,13 @@ pub struct InferArgs {
 struct Outcome {
     chunk: PredictedChunk,
     capture: Option<AttentionCapture>,
+    /// Further captured attention for the dump (GR00T's cross-attention).
+    extra_attention: Vec<(String, Vec<usize>, Vec<f32>)>,
     warnings: Vec<String>,
     timings_ms: Vec<(&'static str, f64)>,
-    /// The checkpoint's short camera names, in slot order.
+    /// The picture's names of the key blocks before the token slots, and their title.
     cameras: Vec<String>,
+    context: &'static str,
 }
 
 pub fn run(args: InferArgs) -> Result<()> {
@@ -104,9 +116,13 @@ pub fn run(args: InferArgs) -> Result<()> {
 
     if let (Some(path), Some(capture)) = (&args.dump_attention, &outcome.capture) {
         let steps = serde_json::to_string(&capture.steps)?;
+        let mut tensors = vec![(DUMP_TENSOR, capture.shape().to_vec(), &capture.weights[..])];
+        for (name, shape, values) in &outcome.extra_attention {
+            tensors.push((name.as_str(), shape.clone(), &values[..]));
+        }
         write_safetensors(
             path,
-            &[(DUMP_TENSOR, capture.shape().to_vec(), &capture.weights)],
+            &tensors,
             Some([(CAPTURED_STEPS_KEY.to_string(), steps)].into()),
         )?;
     } else if let Some(path) = &args.dump_attention {
@@ -128,6 +144,7 @@ pub fn run(args: InferArgs) -> Result<()> {
             forward_backward: decision.estimate.as_ref().map(|e| (e.forward, e.backward)),
             strategy: &strategy.to_string(),
             cameras,
+            context: outcome.context,
         };
         picture::write(path, capture, &notes)
             .with_context(|| format!("{}: attention picture", path.display()))?;
@@ -220,27 +237,30 @@ fn infer_raw(
     request: &ChunkRequest,
     capture: StepSelection,
 ) -> Result<Outcome> {
-    let device = Device::Cpu;
     let started = Instant::now();
-    let model = Pi05::load(dir, args.precision, &device)?;
+    let model = Model::load(
+        dir,
+        args.eagle_config.as_deref(),
+        args.precision,
+        &Device::Cpu,
+    )?;
     let load_ms = started.elapsed().as_secs_f64() * 1e3;
-    let inputs = RawInputs::load(inputs_path, &device)?;
-    let cfg = model.config();
+    let raw = model.load_inputs(inputs_path)?;
     let samples = request.samples.max(1);
-    let (chunk, dim) = (cfg.chunk_size, cfg.max_action_dim);
-    if let Some(noise) = &inputs.noise {
+    let (chunk, dim) = (model.chunk_size(), model.action_width());
+    if let Some(noise) = &raw.noise {
         if !matches!(noise.dims(), [k, c, d] if *k >= 1 && *c == chunk && *d == dim) {
             bail!(
-                "{}: tensor `noise` has shape {:?}, expected [1, {chunk}, {dim}] (chunk_size, max_action_dim)",
+                "{}: tensor `noise` has shape {:?}, expected [1, {chunk}, {dim}] (chunk, action width)",
                 inputs_path.display(),
                 noise.dims()
             );
         }
     }
-    let noise = noise_for(args, inputs.noise.clone(), samples, chunk, dim)?;
+    let noise = noise_for(args, raw.noise.clone(), samples, chunk, dim)?;
 
     let started = Instant::now();
-    let prefix = model.encode_prefix(&inputs.prefix)?;
+    let encoded = model.encode(&raw.inputs)?;
     let prefix_ms = started.elapsed().as_secs_f64() * 1e3;
     let options = SampleOptions {
         num_steps: None,
@@ -248,7 +268,7 @@ fn infer_raw(
         intervention: args.intervention,
     };
     let started = Instant::now();
-    let sample = model.sample(&prefix, &noise, &options)?;
+    let sample = model.sample(&encoded, &noise, &options)?;
     let denoise_ms = started.elapsed().as_secs_f64() * 1e3;
 
     let (_, chunk, dim) = sample.actions.dims3()?;
@@ -260,17 +280,47 @@ fn infer_raw(
         .map(<[f32]>::to_vec)
         .collect();
     let predicted = strategy_chunk(rows, dim, sample.attention.as_ref(), request)?;
+    let (cameras, context) = key_names(&model, None);
     Ok(Outcome {
         chunk: predicted,
         capture: sample.attention,
+        extra_attention: sample.extra_attention,
         warnings: Vec::new(),
         timings_ms: vec![
             ("load", load_ms),
             ("prefix", prefix_ms),
             ("denoise", denoise_ms),
         ],
-        cameras: short_camera_names(cfg),
+        cameras,
+        context,
     })
+}
+
+/// What the attention picture calls the key blocks before the token slots, and its title for
+/// them: π0.5's cameras (short names; from the checkpoint's config without a policy), GR00T's
+/// state and future tokens.
+fn key_names(model: &Model, spec: Option<&PolicySpec>) -> (Vec<String>, &'static str) {
+    match (model, spec) {
+        (Model::Groot(_), _) => (
+            vec!["state".into(), "future tokens".into()],
+            "state | future tokens",
+        ),
+        (Model::Pi05(_), Some(spec)) => (
+            spec.cameras
+                .iter()
+                .map(|c| c.short_name().to_string())
+                .collect(),
+            "vision | language",
+        ),
+        (Model::Pi05(m), None) => (
+            m.config()
+                .cameras
+                .iter()
+                .map(|c| c.short_name().to_string())
+                .collect(),
+            "vision | language",
+        ),
+    }
 }
 
 fn infer_observation(
@@ -321,15 +371,15 @@ fn infer_observation(
         state,
     };
 
-    let cfg = policy.model().config();
+    let spec = policy.spec();
     let samples = request.samples.max(1);
     let noise = match &args.noise {
         Some(_) => Some(noise_for(
             args,
             None,
             samples,
-            cfg.chunk_size,
-            cfg.max_action_dim,
+            spec.chunk_size,
+            spec.action_width,
         )?),
         None => None,
     };
@@ -344,21 +394,16 @@ fn infer_observation(
     )?;
     let mut warnings = policy.load_warnings().to_vec();
     warnings.extend(chunk.warnings);
+    let (cameras, context) = key_names(policy.model(), Some(policy.spec()));
     Ok(Outcome {
         chunk: predicted,
         capture: chunk.attention,
+        extra_attention: chunk.extra_attention,
         warnings,
         timings_ms: vec![("load", load_ms), ("infer", infer_ms)],
-        cameras: short_camera_names(policy.model().config()),
+        cameras,
+        context,
     })
-}
-
-/// The checkpoint's short camera names (after the last dot), in slot order.
-fn short_camera_names(cfg: &ModelConfig) -> Vec<String> {
-    cfg.cameras
-        .iter()
-        .map(|c| c.short_name().to_string())
-        .collect()
 }
 
 fn parse_state(text: &str) -> Result<Vec<f32>> {

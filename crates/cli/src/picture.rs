@@ -1,8 +1,8 @@
 //! `vla infer --attention-png`: one captured denoising step drawn the way the paper's
 //! Fig. 3 and Fig. 4 show it.
 //!
-//! Left: the action queries' attention over every logical key (vision | language |
-//! actions), averaged over expert layers and heads; one row per action query, camera and
+//! Left: the action queries' attention over every logical key (π0.5: vision | language |
+//! actions; GR00T: state | future tokens | actions), averaged over layers and heads; one row per action query, camera and
 //! token-slot boundaries marked, each block's columns rescaled to a readable width.
 //! Right: the row-normalised p×p action self-attention `S` AutoHorizon reads, with the
 //! chosen execution horizon N marked. Colours are log-scaled (three decades below each
@@ -24,8 +24,11 @@ pub struct Annotations<'a> {
     /// AutoHorizon's forward / backward horizons, when that strategy decided.
     pub forward_backward: Option<(usize, usize)>,
     pub strategy: &'a str,
-    /// Short camera names, in slot order.
+    /// Names of the key blocks before the token slots: π0.5's short camera names in slot
+    /// order, GR00T's state and future tokens.
     pub cameras: Vec<String>,
+    /// The title's name for those keys (`vision | language`, `state | future tokens`).
+    pub context: &'a str,
 }
 
 const PANEL_H: usize = 300;
@@ -131,7 +134,7 @@ pub fn render(capture: &AttentionCapture, notes: &Annotations) -> Result<Vec<u8>
     c.text(
         x0,
         MARGIN + LINE + 6,
-        "action queries -> vision | language | action keys",
+        &format!("action queries -> {} | action keys", notes.context),
         INK,
     );
     c.text(
@@ -442,6 +445,7 @@ mod tests {
             forward_backward: Some((3, 4)),
             strategy: "autohorizon",
             cameras: vec!["base_0_rgb".into()],
+            context: "vision | language",
         };
         let png = render(&capture, &notes).unwrap();
         assert_eq!(&png[1..4], b"PNG");

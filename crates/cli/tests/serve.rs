@@ -41,7 +41,11 @@ struct ServerGuard {
 
 impl ServerGuard {
     fn start(extra: &[&str]) -> ServerGuard {
-        let mut child = spawn_serve(extra);
+        Self::start_model(&checkpoint(), &tokenizer(), extra)
+    }
+
+    fn start_model(model: &Path, tokenizer: &Path, extra: &[&str]) -> ServerGuard {
+        let mut child = spawn_serve(model, tokenizer, extra);
         let stderr = child.stderr.take().unwrap();
         let mut guard = ServerGuard {
             child: Some(child),
@@ -90,14 +94,14 @@ impl ServerGuard {
     }
 }
 
-/// `vla serve` of the tiny checkpoint on an ephemeral loopback port, stderr piped.
-fn spawn_serve(extra: &[&str]) -> Child {
+/// `vla serve` of `model` on an ephemeral loopback port, stderr piped.
+fn spawn_serve(model: &Path, tokenizer: &Path, extra: &[&str]) -> Child {
     Command::new(BIN)
         .arg("serve")
         .arg("--model")
-        .arg(checkpoint())
+        .arg(model)
         .arg("--tokenizer")
-        .arg(tokenizer())
+        .arg(tokenizer)
         .args(["--host", "127.0.0.1", "--port", "0"])
         .args(extra)
         .stdin(Stdio::null())
@@ -159,18 +163,35 @@ fn temp_dir(tag: &str) -> PathBuf {
 
 /// `vla infer --json` on the frame (as a PNG), PROMPT and STATE with `seed`: (actions, horizon).
 fn vla_infer(png: &Path, seed: u64, extra: &[&str]) -> (Vec<Vec<f64>>, u64) {
-    let state: Vec<String> = STATE.iter().map(|v| v.to_string()).collect();
-    let out = Command::new(BIN)
+    let image = png.display().to_string();
+    let model = (checkpoint(), tokenizer());
+    vla_infer_with(&model, &[&image], PROMPT, &STATE, seed, extra)
+}
+
+/// `vla infer --json` of `(checkpoint, tokenizer)` on `--image` arguments, a prompt and a state.
+fn vla_infer_with(
+    (model, tokenizer): &(PathBuf, PathBuf),
+    images: &[&str],
+    prompt: &str,
+    state: &[f32],
+    seed: u64,
+    extra: &[&str],
+) -> (Vec<Vec<f64>>, u64) {
+    let state: Vec<String> = state.iter().map(|v| v.to_string()).collect();
+    let mut command = Command::new(BIN);
+    command
         .arg("infer")
         .arg("--model")
-        .arg(checkpoint())
+        .arg(model)
         .arg("--tokenizer")
-        .arg(tokenizer())
-        .arg("--image")
-        .arg(png)
+        .arg(tokenizer);
+    for image in images {
+        command.args(["--image", image]);
+    }
+    let out = command
         .args([
             "--prompt",
-            PROMPT,
+            prompt,
             "--state",
             &state.join(","),
             "--seed",
@@ -493,7 +514,11 @@ fn bad_requests_get_a_reason_and_the_next_client_is_served() {
 /// error before the model is loaded, naming the setting.
 #[test]
 fn max_pending_requests_of_zero_is_refused_at_start() {
-    let mut child = spawn_serve(&["--max-pending-requests", "0"]);
+    let mut child = spawn_serve(
+        &checkpoint(),
+        &tokenizer(),
+        &["--max-pending-requests", "0"],
+    );
     let status = exit_within(&mut child, Duration::from_secs(60))
         .expect("vla serve --max-pending-requests 0 started serving");
     let mut stderr = String::new();
@@ -503,4 +528,74 @@ fn max_pending_requests_of_zero_is_refused_at_start() {
         stderr.contains("max_pending_requests is 0") && !stderr.contains("loaded in"),
         "{stderr}"
     );
+}
+
+/// A GR00T N1.5 checkpoint (LeRobot layout, with lerobot's processors) behind the same
+/// protocol: metadata from its processors, replies equal to `vla infer` seed by seed, with an
+/// AutoHorizon execution horizon from GR00T's action self-attention.
+#[test]
+fn groot_checkpoint_is_served_like_pi05() {
+    let fixture = repo().join("tests/fixtures/groot_tiny");
+    let model = (fixture.join("lerobot"), fixture.join("eagle"));
+    let dir = temp_dir("groot");
+    let (w, h, hwc) = frame();
+    let png = dir.join("frame.png");
+    image::RgbImage::from_raw(w as u32, h as u32, hwc.clone())
+        .unwrap()
+        .save(&png)
+        .unwrap();
+    let state = [0.5f32, -1.0, 2.0, 0.0, 1.5];
+    let prompt = "pick up the red block";
+
+    let server = ServerGuard::start_model(&model.0, &model.1, &["--seed", "3"]);
+    let (mut ws, meta) = server.connect();
+    assert_eq!(int(meta.get("chunk_size")), 16);
+    assert_eq!(int(meta.get("action_dim")), 4);
+    let cameras = ["observation.images.front", "observation.images.wrist"];
+    assert_eq!(
+        meta.get("camera_features"),
+        Some(&Value::Array(
+            cameras.iter().map(|c| Value::Str(c.to_string())).collect()
+        ))
+    );
+    let features = meta.get("input_features").expect("input_features");
+    let shape = |name: &str| features.get(name).and_then(|f| f.get("shape")).cloned();
+    let ints = |v: &[i64]| Some(Value::Array(v.iter().map(|&i| Value::Int(i)).collect()));
+    assert_eq!(shape("observation.state"), ints(&[5]));
+    assert_eq!(shape(cameras[0]), ints(&[56, 56, 3]));
+
+    let frame_value = || NdArray::from_u8(vec![h, w, 3], hwc.clone()).unwrap();
+    let obs = WireObservation::new()
+        .with(cameras[0], frame_value())
+        .with(cameras[1], frame_value())
+        .with(
+            "observation.state",
+            NdArray::from_f32(vec![5], &state).unwrap(),
+        )
+        .with("prompt", prompt);
+    let reply = request(&mut ws, &obs);
+    let (shape, acts) = actions_of(&reply);
+    assert_eq!(shape, [16, 4]);
+    let image = png.display().to_string();
+    let images = [format!("front={image}"), format!("wrist={image}")];
+    let images: Vec<&str> = images.iter().map(String::as_str).collect();
+    let (want, horizon) = vla_infer_with(&model, &images, prompt, &state, 3, &[]);
+    assert_same_actions(&acts, &want, "GR00T, seed 3");
+    assert_eq!(int(reply.get("execution_horizon")) as u64, horizon);
+    assert!((1..=16).contains(&horizon));
+
+    // A missing camera is refused with a reason (GR00T's prompt holds one image per camera).
+    let partial = WireObservation::new()
+        .with(cameras[0], frame_value())
+        .with(
+            "observation.state",
+            NdArray::from_f32(vec![5], &state).unwrap(),
+        )
+        .with("prompt", prompt);
+    ws.send(Message::binary(partial.encode())).expect("send");
+    let (reason, code) = expect_refusal(&mut ws);
+    assert!(reason.contains("missing: wrist"), "{reason}");
+    assert_eq!(code, close_code::INVALID_PAYLOAD);
+    drop(ws);
+    let _ = std::fs::remove_dir_all(dir);
 }

@@ -10,9 +10,11 @@
 //! row's weight only rescales it. The even blocks cross-attend to the vision-language features
 //! (the paper's figure of GR00T's cross-attention); they are recorded too.
 
+use std::time::{Duration, Instant};
+
 use candle_core::{DType, Tensor};
 use vla_backbone::AttentionObserver;
-use vla_policy::{AttentionCapture, KeyLayout, StepSelection};
+use vla_policy::{AttentionCapture, KeyLayout};
 
 /// Captured weights of batch row 0.
 #[derive(Debug, Clone, PartialEq)]
@@ -57,12 +59,13 @@ impl GrootCapture {
             keys: t,
             weights,
             action_weights,
+            // Drawn as two blocks before the actions: the state token, then the future tokens.
             layout: KeyLayout {
                 logical_prefix_len: first_action,
                 kept: (0..first_action).collect(),
                 language: 0..0,
-                camera_slots: Vec::new(),
-                token_slots: 0..first_action,
+                camera_slots: vec![0..1, 1..first_action],
+                token_slots: first_action..first_action,
             },
         }
     }
@@ -73,21 +76,20 @@ pub(crate) struct StepRecorder {
     pub self_blocks: Vec<Tensor>,
     pub cross_blocks: Vec<Tensor>,
     pub is_self: Vec<bool>,
+    /// Time spent taking the weights (all the work capture adds: the DiT computes them anyway).
+    pub record_time: Duration,
 }
 
 impl AttentionObserver for StepRecorder {
     fn observe(&mut self, block: usize, probs: Tensor) -> candle_core::Result<Tensor> {
+        let started = Instant::now();
         let row0 = probs.get(0)?.to_dtype(DType::F32)?;
         if self.is_self.get(block).copied().unwrap_or(false) {
             self.self_blocks.push(row0);
         } else {
             self.cross_blocks.push(row0);
         }
+        self.record_time += started.elapsed();
         Ok(probs)
     }
-}
-
-/// Whether any step is to be captured at all.
-pub(crate) fn wants_capture(selection: &StepSelection, steps: usize) -> bool {
-    (0..steps).any(|s| selection.contains(s))
 }

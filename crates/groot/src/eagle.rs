@@ -48,6 +48,12 @@ impl Eagle {
         self.tokens_per_image
     }
 
+    /// The cameras' embeddings in the language model's width, (cameras, tokens per image,
+    /// hidden): SigLIP then `mlp1`.
+    pub fn embed_images(&self, pixel_values: &Tensor) -> Result<Tensor> {
+        self.mlp1.forward(&self.vision_model.forward(pixel_values)?)
+    }
+
     /// The features (1, T, hidden) of one prompt `ids` (T) whose `<IMG_CONTEXT>` tokens stand for
     /// the `pixel_values` (cameras, 3, S, S) in [-1, 1].
     pub fn forward(&self, ids: &[u32], pixel_values: &Tensor) -> Result<Tensor> {
@@ -68,8 +74,7 @@ impl Eagle {
         let text = self.language_model.embed(&ids_tensor)?.squeeze(0)?;
         let hidden = text.dims()[1];
         let images = self
-            .mlp1
-            .forward(&self.vision_model.forward(pixel_values)?)?
+            .embed_images(pixel_values)?
             .reshape((cameras * self.tokens_per_image, hidden))?
             .to_dtype(DType::F32)?;
         // Row i of the result is text row i, or the next image row where ids[i] is the image token:

@@ -17,9 +17,11 @@ pub mod capture;
 pub mod config;
 pub mod dit;
 pub mod eagle;
+pub mod inputs;
 pub mod model;
 pub mod qwen3;
 
 pub use capture::GrootCapture;
 pub use config::{EagleConfig, GrootConfig};
+pub use inputs::GrootRawInputs;
 pub use model::{Encoded, Groot, GrootInputs, GrootSample, GROOT_NAMES};

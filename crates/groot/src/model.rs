@@ -3,15 +3,19 @@
 //! x ← x + v/steps.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use candle_core::{DType, Device, Tensor};
-use vla_backbone::NoObserver;
+use vla_backbone::AttentionObserver;
 use vla_policy::checkpoint::{require_dir, NameScheme, Weights};
-use vla_policy::{CheckpointError, PolicyError, Precision, Result, StepSelection};
+use vla_policy::{
+    integrate, CheckpointError, PolicyError, Precision, Result, StepSelection, VelocityField,
+};
 
-use crate::action_head::ActionHead;
-use crate::capture::{wants_capture, GrootCapture, StepRecorder};
+use crate::action_head::{ActionHead, Embodied};
+use crate::capture::{GrootCapture, StepRecorder};
 use crate::config::{EagleConfig, GrootConfig};
 use crate::eagle::Eagle;
 
@@ -51,6 +55,8 @@ pub struct GrootSample {
     /// Each step's velocity, (1, horizon, action_dim) each.
     pub velocities: Vec<Tensor>,
     pub attention: Option<GrootCapture>,
+    /// Time spent recording attention (zero without capture).
+    pub capture_time: Duration,
 }
 
 pub struct Groot {
@@ -59,6 +65,8 @@ pub struct Groot {
     backbone: Eagle,
     action_head: ActionHead,
     device: Device,
+    /// Counts backbone passes, so callers can verify that several noise samples shared one.
+    encode_passes: AtomicUsize,
 }
 
 /// The GR00T config of a checkpoint directory: Isaac-GR00T's `config.json` itself, or for a
@@ -157,6 +165,7 @@ impl Groot {
             backbone,
             action_head,
             device: device.clone(),
+            encode_passes: AtomicUsize::new(0),
         })
     }
 
@@ -170,6 +179,11 @@ impl Groot {
 
     pub fn device(&self) -> &Device {
         &self.device
+    }
+
+    /// How many backbone passes this model has run since it was loaded.
+    pub fn encode_passes(&self) -> usize {
+        self.encode_passes.load(Ordering::Relaxed)
     }
 
     fn check(&self, inputs: &GrootInputs) -> Result<()> {
@@ -221,9 +235,18 @@ impl Groot {
         Ok(())
     }
 
+    /// The cameras through the vision tower and projector alone (what `vla bench` reports as
+    /// vision).
+    pub fn embed_images(&self, inputs: &GrootInputs) -> Result<Tensor> {
+        self.check(inputs)?;
+        let pixels = inputs.pixel_values.to_dtype(DType::F32)?;
+        Ok(self.backbone.embed_images(&pixels)?)
+    }
+
     /// The backbone and the VL self-attention over one observation: once per chunk.
     pub fn encode(&self, inputs: &GrootInputs) -> Result<Encoded> {
         self.check(inputs)?;
+        self.encode_passes.fetch_add(1, Ordering::Relaxed);
         let pixels = inputs.pixel_values.to_dtype(DType::F32)?;
         let backbone_features = self.backbone.forward(&inputs.input_ids, &pixels)?;
         let vl_features = self.action_head.vl_features(&backbone_features)?;
@@ -245,7 +268,9 @@ impl Groot {
         self.sample_encoded(inputs, &encoded, noise, capture)
     }
 
-    /// [`Groot::sample`] on features already computed by [`Groot::encode`].
+    /// [`Groot::sample`] on features already computed by [`Groot::encode`]. `noise` is
+    /// (B, horizon, action_dim): each row is integrated on its own (B > 1 draws several chunks
+    /// from one encoding); attention is recorded for row 0, velocities are row 0's.
     pub fn sample_encoded(
         &self,
         inputs: &GrootInputs,
@@ -254,11 +279,13 @@ impl Groot {
         capture: &StepSelection,
     ) -> Result<GrootSample> {
         let head = self.action_head.config();
-        let want = [1, head.action_horizon, head.action_dim];
-        if noise.dims() != want {
+        let want = [head.action_horizon, head.action_dim];
+        if noise.rank() != 3 || noise.dims()[0] == 0 || noise.dims()[1..] != want {
             return Err(PolicyError::Input(format!(
-                "noise is {:?}, expected {want:?}",
-                noise.dims()
+                "noise is {:?}, expected [B, {}, {}]",
+                noise.dims(),
+                want[0],
+                want[1]
             )));
         }
         let layers = self.action_head.embodied(inputs.embodiment)?;
@@ -267,56 +294,49 @@ impl Groot {
             (1, 1, head.max_state_dim),
             &self.device,
         )?;
-        let state_token = self.action_head.state_token(&layers, &state)?;
-        let steps = head.num_inference_timesteps;
         let dit = self.action_head.dit.config();
-        let is_self: Vec<bool> = (0..dit.num_layers)
-            .map(|b| dit.is_self_attention(b))
-            .collect();
-        let mut actions = noise.to_dtype(DType::F32)?.to_device(&self.device)?;
-        let mut velocities = Vec::with_capacity(steps);
-        let mut recorded = Vec::new();
-        let dt = 1.0 / steps as f64;
-        for step in 0..steps {
-            let timestep = self.action_head.timestep(step);
-            let v = if capture.contains(step) {
-                let mut recorder = StepRecorder {
-                    self_blocks: Vec::new(),
-                    cross_blocks: Vec::new(),
-                    is_self: is_self.clone(),
-                };
-                let v = self.action_head.velocity(
-                    &layers,
-                    &state_token,
-                    &encoded.vl_features,
-                    &actions,
-                    timestep,
-                    &mut recorder,
-                )?;
-                recorded.push((step, recorder));
-                v
-            } else {
-                self.action_head.velocity(
-                    &layers,
-                    &state_token,
-                    &encoded.vl_features,
-                    &actions,
-                    timestep,
-                    &mut NoObserver,
-                )?
-            };
-            actions = (actions + (&v * dt)?)?;
-            velocities.push(v);
-        }
-        let attention = if wants_capture(capture, steps) {
-            Some(self.gather(recorded, &is_self, encoded.vl_features.dims()[1])?)
-        } else {
-            None
+        let field = DitField {
+            head: &self.action_head,
+            layers: &layers,
+            state_token: self.action_head.state_token(&layers, &state)?,
+            vl_features: &encoded.vl_features,
+            is_self: (0..dit.num_layers)
+                .map(|b| dit.is_self_attention(b))
+                .collect(),
         };
+        let steps = head.num_inference_timesteps;
+        let noise = noise.to_dtype(DType::F32)?.to_device(&self.device)?;
+        // Row 0 carries the capture; the other rows are further samples from the same encoding.
+        let first = integrate(&field, &noise.narrow(0, 0, 1)?, steps, capture)?;
+        let mut rows = vec![first.actions.clone()];
+        for row in 1..noise.dims()[0] {
+            let more = integrate(
+                &field,
+                &noise.narrow(0, row, 1)?,
+                steps,
+                &StepSelection::None,
+            )?;
+            rows.push(more.actions);
+        }
+        let started = Instant::now();
+        let mut capture_time: Duration = first.captured.iter().map(|(_, r)| r.record_time).sum();
+        let attention = if first.captured.is_empty() {
+            None
+        } else {
+            Some(self.gather(
+                first.captured,
+                &field.is_self,
+                encoded.vl_features.dims()[1],
+            )?)
+        };
+        if attention.is_some() {
+            capture_time += started.elapsed();
+        }
         Ok(GrootSample {
-            actions,
-            velocities,
+            actions: Tensor::cat(&rows, 0)?,
+            velocities: first.velocities,
             attention,
+            capture_time,
         })
     }
 
@@ -351,5 +371,49 @@ impl Groot {
             self_attention,
             cross_attention,
         })
+    }
+}
+
+/// GR00T's velocity field: the DiT over `[state | future tokens | actions]` cross-attending
+/// to one observation's VL features, from t = 0 (noise) to 1 with dt = 1/steps; the model's
+/// time input is the discretised timestep.
+struct DitField<'a> {
+    head: &'a ActionHead,
+    layers: &'a Embodied,
+    state_token: Tensor,
+    vl_features: &'a Tensor,
+    is_self: Vec<bool>,
+}
+
+impl VelocityField for DitField<'_> {
+    type Observer = StepRecorder;
+
+    fn time(&self, step: usize, steps: usize) -> (f64, f64) {
+        (self.head.timestep(step) as f64, 1.0 / steps as f64)
+    }
+
+    fn observer(&self, capture: bool) -> Option<StepRecorder> {
+        capture.then(|| StepRecorder {
+            self_blocks: Vec::new(),
+            cross_blocks: Vec::new(),
+            is_self: self.is_self.clone(),
+            record_time: Duration::ZERO,
+        })
+    }
+
+    fn velocity(
+        &self,
+        x_t: &Tensor,
+        t: f64,
+        observer: &mut dyn AttentionObserver,
+    ) -> Result<Tensor> {
+        Ok(self.head.velocity(
+            self.layers,
+            &self.state_token,
+            self.vl_features,
+            x_t,
+            t as i64,
+            observer,
+        )?)
     }
 }

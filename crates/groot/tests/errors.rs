@@ -144,5 +144,5 @@ fn bad_inputs_are_input_errors() {
     assert!(run(&small, &noise).contains("expected (cameras, 3, 56, 56)"));
 
     let wrong_noise = noise.narrow(1, 0, 8).unwrap();
-    assert!(run(&good, &wrong_noise).contains("noise is [1, 8, 6], expected [1, 16, 6]"));
+    assert!(run(&good, &wrong_noise).contains("noise is [1, 8, 6], expected [B, 16, 6]"));
 }

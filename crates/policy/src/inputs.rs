@@ -16,13 +16,36 @@ pub struct RawInputs {
     pub noise: Option<Tensor>,
 }
 
-struct File<'a> {
+/// A safetensors file of model inputs, read with errors that name the file and the tensor:
+/// every family's raw-inputs file goes through it.
+pub struct TensorFile<'a> {
     path: &'a Path,
     st: SafeTensors<'a>,
 }
 
-impl File<'_> {
-    fn error(&self, reason: String) -> PolicyError {
+/// Reads `path` whole, for [`TensorFile::parse`].
+pub fn read_input_file(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).map_err(|e| PolicyError::InputFile {
+        path: path.to_path_buf(),
+        reason: format!("cannot read: {e}"),
+    })
+}
+
+impl<'a> TensorFile<'a> {
+    /// `data` is the file's bytes ([`read_input_file`]).
+    pub fn parse(path: &'a Path, data: &'a [u8]) -> Result<Self> {
+        let st = SafeTensors::deserialize(data).map_err(|e| PolicyError::InputFile {
+            path: path.to_path_buf(),
+            reason: format!("not a valid safetensors file ({e})"),
+        })?;
+        Ok(Self { path, st })
+    }
+
+    pub fn has(&self, key: &str) -> bool {
+        self.st.names().contains(&key)
+    }
+
+    pub fn error(&self, reason: String) -> PolicyError {
         PolicyError::InputFile {
             path: self.path.to_path_buf(),
             reason,
@@ -56,7 +79,8 @@ impl File<'_> {
         Ok((view.shape().to_vec(), view.data()))
     }
 
-    fn f32s(&self, key: &str, shape: Option<&[usize]>) -> Result<(Vec<usize>, Vec<f32>)> {
+    /// A finite f32 tensor's shape and values (`shape`, when given, is required).
+    pub fn f32s(&self, key: &str, shape: Option<&[usize]>) -> Result<(Vec<usize>, Vec<f32>)> {
         let (shape, bytes) = self.bytes(key, Dtype::F32, shape)?;
         let values: Vec<f32> = bytes
             .chunks_exact(4)
@@ -70,7 +94,18 @@ impl File<'_> {
         Ok((shape, values))
     }
 
-    fn mask(&self, key: &str, shape: Option<&[usize]>) -> Result<Vec<bool>> {
+    /// An i64 tensor's shape and values.
+    pub fn i64s(&self, key: &str, shape: Option<&[usize]>) -> Result<(Vec<usize>, Vec<i64>)> {
+        let (shape, bytes) = self.bytes(key, Dtype::I64, shape)?;
+        let values = bytes
+            .chunks_exact(8)
+            .map(|b| i64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]))
+            .collect();
+        Ok((shape, values))
+    }
+
+    /// A u8 tensor of 0/1 values.
+    pub fn mask(&self, key: &str, shape: Option<&[usize]>) -> Result<Vec<bool>> {
         let (_, bytes) = self.bytes(key, Dtype::U8, shape)?;
         bytes
             .iter()
@@ -85,24 +120,12 @@ impl File<'_> {
 
 impl RawInputs {
     pub fn load(path: &Path, device: &Device) -> Result<Self> {
-        let data = std::fs::read(path).map_err(|e| PolicyError::InputFile {
-            path: path.to_path_buf(),
-            reason: format!("cannot read: {e}"),
-        })?;
-        let st = SafeTensors::deserialize(&data).map_err(|e| PolicyError::InputFile {
-            path: path.to_path_buf(),
-            reason: format!("not a valid safetensors file ({e})"),
-        })?;
-        let file = File { path, st };
+        let data = read_input_file(path)?;
+        let file = TensorFile::parse(path, &data)?;
 
         let mut images = Vec::new();
         let mut image_masks = Vec::new();
-        while file
-            .st
-            .names()
-            .iter()
-            .any(|n| **n == format!("image{}", images.len()))
-        {
+        while file.has(&format!("image{}", images.len())) {
             let i = images.len();
             let (shape, values) = file.f32s(&format!("image{i}"), None)?;
             match shape.as_slice() {
@@ -118,18 +141,14 @@ impl RawInputs {
         if images.is_empty() {
             return Err(file.error("no `image0` tensor".into()));
         }
-        let (token_shape, token_bytes) = file.bytes("tokens", Dtype::I64, None)?;
+        let (token_shape, tokens) = file.i64s("tokens", None)?;
         if token_shape.len() != 2 || token_shape[0] != 1 {
             return Err(file.error(format!(
                 "tensor `tokens` has shape {token_shape:?}, expected [1, T]"
             )));
         }
-        let tokens: Vec<i64> = token_bytes
-            .chunks_exact(8)
-            .map(|b| i64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]))
-            .collect();
         let token_mask = file.mask("token_mask", Some(&token_shape))?;
-        let noise = if file.st.names().contains(&"noise") {
+        let noise = if file.has("noise") {
             let (shape, values) = file.f32s("noise", None)?;
             Some(Tensor::from_vec(values, shape, device)?)
         } else {

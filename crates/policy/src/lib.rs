@@ -21,10 +21,10 @@ pub use capture::{AttentionCapture, Intervention, StepSelection};
 pub use checkpoint::Checkpoint;
 pub use config::{ModelConfig, Producer};
 pub use error::{CheckpointError, PolicyError, Result};
-pub use inputs::RawInputs;
+pub use inputs::{read_input_file, RawInputs, TensorFile};
 pub use model::{Pi05, Precision};
 pub use prefix::{KeyLayout, PrefixCache, PrefixInputs};
-pub use sampler::{Sample, SampleOptions};
+pub use sampler::{integrate, Sample, SampleOptions, Trajectory, VelocityField};
 pub mod noise;
 
 /// Call once at start-up for the engine's speed on glibc (see its docs).

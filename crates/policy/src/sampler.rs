@@ -1,15 +1,83 @@
-//! Flow-matching sampling: Euler from t = 1 (noise) to t = 0 (actions) with the action expert
-//! reading the prefix cache at every step.
+//! Flow-matching sampling, written once for every model family: the Euler loop over a
+//! [`VelocityField`] with the chosen steps' attention recorded. π0.5's field is its action
+//! expert reading the prefix cache, integrated from t = 1 (noise) to t = 0 (actions).
 
 use candle_core::{DType, Module, Tensor};
 use std::time::{Duration, Instant};
 
-use vla_backbone::NoObserver;
+use vla_backbone::{AttentionObserver, NoObserver};
 
 use crate::capture::{scatter_step, AttentionCapture, Intervention, StepObserver, StepSelection};
 use crate::error::{PolicyError, Result};
 use crate::model::Pi05;
 use crate::prefix::{PrefixCache, PrefixInputs};
+
+/// A model's denoising network over one encoded observation: what differs between families
+/// (how time enters, which direction the flow runs, what a captured step records); the Euler
+/// loop around it is [`integrate`]'s.
+pub trait VelocityField {
+    /// What a captured (or attention-edited) step observes.
+    type Observer: AttentionObserver;
+    /// The model's time input at Euler step `step` of `steps` and the step's increment `dt`
+    /// (x ← x + dt·v).
+    fn time(&self, step: usize, steps: usize) -> (f64, f64);
+    /// The observer of one step: `Some` when the step is captured (`capture`) or the field
+    /// edits attention at every step; `None` runs the step unobserved.
+    fn observer(&self, capture: bool) -> Option<Self::Observer>;
+    /// v(x_t, t) for a batch of noisy chunks (B, chunk, action width).
+    fn velocity(
+        &self,
+        x_t: &Tensor,
+        t: f64,
+        observer: &mut dyn AttentionObserver,
+    ) -> Result<Tensor>;
+}
+
+/// What [`integrate`] produced: the actions, every step's velocity, and the observers of
+/// the captured steps (step index, observer), in step order.
+pub struct Trajectory<O> {
+    pub actions: Tensor,
+    pub velocities: Vec<Tensor>,
+    pub captured: Vec<(usize, O)>,
+}
+
+/// Euler integration of `field` from `noise` over `steps` steps, observing the `capture` steps.
+pub fn integrate<F: VelocityField>(
+    field: &F,
+    noise: &Tensor,
+    steps: usize,
+    capture: &StepSelection,
+) -> Result<Trajectory<F::Observer>> {
+    if steps == 0 {
+        return Err(PolicyError::Input(
+            "the number of denoising steps must be positive".into(),
+        ));
+    }
+    let mut x_t = noise.to_dtype(DType::F32)?;
+    let mut velocities = Vec::with_capacity(steps);
+    let mut captured = Vec::new();
+    for step in 0..steps {
+        let (t, dt) = field.time(step, steps);
+        let is_captured = capture.contains(step);
+        let v_t = match field.observer(is_captured) {
+            Some(mut observer) => {
+                let v_t = field.velocity(&x_t, t, &mut observer)?;
+                if is_captured {
+                    captured.push((step, observer));
+                }
+                v_t
+            }
+            None => field.velocity(&x_t, t, &mut NoObserver)?,
+        };
+        x_t = (x_t + (&v_t * dt)?)?;
+        velocities.push(v_t);
+    }
+    Ok(Trajectory {
+        actions: x_t,
+        velocities,
+        captured,
+    })
+}
 
 #[derive(Debug, Clone, Default)]
 pub struct SampleOptions {
@@ -29,6 +97,41 @@ pub struct Sample {
     /// computes its attention probabilities either way — so it measures the capture's cost
     /// without the run-to-run noise of timing the loop with and without it.
     pub capture_time: Duration,
+}
+
+/// π0.5's velocity field: the action expert over one prefix cache, from t = 1 (noise) to
+/// t = 0 with dt = −1/steps, the intervention (if any) applied at every step.
+struct ExpertField<'a> {
+    model: &'a Pi05,
+    prefix: &'a PrefixCache,
+    intervention: Option<Intervention>,
+}
+
+impl<'a> VelocityField for ExpertField<'a> {
+    type Observer = StepObserver<'a>;
+
+    fn time(&self, step: usize, steps: usize) -> (f64, f64) {
+        let dt = -1.0 / steps as f64;
+        (1.0 + step as f64 * dt, dt)
+    }
+
+    fn observer(&self, capture: bool) -> Option<StepObserver<'a>> {
+        (capture || self.intervention.is_some()).then(|| StepObserver {
+            intervention: self.intervention,
+            language: &self.prefix.layout.language,
+            recorded: capture.then(Vec::new),
+            record_time: Duration::ZERO,
+        })
+    }
+
+    fn velocity(
+        &self,
+        x_t: &Tensor,
+        t: f64,
+        observer: &mut dyn AttentionObserver,
+    ) -> Result<Tensor> {
+        self.model.velocity(self.prefix, x_t, t as f32, observer)
+    }
 }
 
 /// `torch.linspace(0, 1, n)` in f64, reproduced point for point: the second half is counted
@@ -79,7 +182,7 @@ impl Pi05 {
         prefix: &PrefixCache,
         x_t: &Tensor,
         t: f32,
-        observer: &mut dyn vla_backbone::AttentionObserver,
+        observer: &mut dyn AttentionObserver,
     ) -> Result<Tensor> {
         let chunk = x_t.dims()[1];
         let cond = self.time_condition(t)?;
@@ -111,40 +214,23 @@ impl Pi05 {
             )));
         }
         let steps = options.num_steps.unwrap_or(self.cfg.num_inference_steps);
-        if steps == 0 {
-            return Err(PolicyError::Input(
-                "the number of denoising steps must be positive".into(),
-            ));
-        }
-        let dt = -1.0 / steps as f64;
-        let mut x_t = noise.to_dtype(DType::F32)?;
-        let mut captured_steps = Vec::new();
-        let mut weights = Vec::new();
-        let mut action_weights = Vec::new();
+        let field = ExpertField {
+            model: self,
+            prefix,
+            intervention: options.intervention,
+        };
+        let trajectory = integrate(&field, noise, steps, &options.capture)?;
         let mut capture_time = Duration::ZERO;
-        for step in 0..steps {
-            let t = (1.0 + step as f64 * dt) as f32;
-            let capture = options.capture.contains(step);
-            let v_t = if capture || options.intervention.is_some() {
-                let mut observer = StepObserver {
-                    intervention: options.intervention,
-                    language: &prefix.layout.language,
-                    recorded: capture.then(Vec::new),
-                    record_time: Duration::ZERO,
-                };
-                let v_t = self.velocity(prefix, &x_t, t, &mut observer)?;
-                capture_time += observer.record_time;
-                if let Some(recorded) = observer.recorded {
-                    let started = Instant::now();
-                    scatter_step(&recorded, &prefix.layout, &mut weights, &mut action_weights)?;
-                    capture_time += started.elapsed();
-                    captured_steps.push(step);
-                }
-                v_t
-            } else {
-                self.velocity(prefix, &x_t, t, &mut NoObserver)?
-            };
-            x_t = (x_t + (v_t * dt)?)?;
+        let (mut weights, mut action_weights) = (Vec::new(), Vec::new());
+        let mut captured_steps = Vec::with_capacity(trajectory.captured.len());
+        for (step, observer) in &trajectory.captured {
+            capture_time += observer.record_time;
+            let started = Instant::now();
+            if let Some(recorded) = &observer.recorded {
+                scatter_step(recorded, &prefix.layout, &mut weights, &mut action_weights)?;
+            }
+            capture_time += started.elapsed();
+            captured_steps.push(*step);
         }
         let attention = (!captured_steps.is_empty()).then(|| AttentionCapture {
             steps: captured_steps,
@@ -157,7 +243,7 @@ impl Pi05 {
             layout: prefix.layout.clone(),
         });
         Ok(Sample {
-            actions: x_t,
+            actions: trajectory.actions,
             attention,
             capture_time,
         })

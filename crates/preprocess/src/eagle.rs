@@ -60,18 +60,120 @@ pub fn eagle_prompt(task: &str, cameras: usize, tokens_per_image: usize) -> Stri
     prompt
 }
 
-/// The Qwen2 tokenizer with Eagle's added tokens, from a `tokenizer.json`.
+/// The Qwen2 tokenizer with Eagle's added tokens.
 pub struct EagleTokenizer {
     tokenizer: Tokenizer,
 }
 
+/// Qwen2's pre-tokenizer split, as transformers' `Qwen2Converter` writes it.
+const QWEN2_SPLIT: &str = r"(?i:'s|'t|'re|'ve|'m|'ll|'d)|[^\r\n\p{L}\p{N}]?\p{L}+|\p{N}| ?[^\s\p{L}\p{N}]+[\r\n]*|\s*[\r\n]+|\s+(?!\S)|\s+";
+
 impl EagleTokenizer {
+    /// From a `tokenizer.json`.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
         let tokenizer = Tokenizer::from_file(path).map_err(|e| PreprocessError::Tokenizer {
             path: path.to_path_buf(),
             reason: e.to_string(),
         })?;
+        Ok(Self { tokenizer })
+    }
+
+    /// From an Eagle processor directory: its `tokenizer.json`, else the slow tokenizer's
+    /// files lerobot's cache holds (`vocab.json`, `merges.txt`, the added tokens of
+    /// `tokenizer_config.json`), assembled as transformers' `Qwen2TokenizerFast` converts them:
+    /// NFC, Qwen2's split and byte-level pre-tokenizer, byte-level BPE without unknown token.
+    pub fn load_dir(dir: impl AsRef<Path>) -> Result<Self> {
+        let dir = dir.as_ref();
+        let json = dir.join("tokenizer.json");
+        if json.is_file() {
+            return Self::load(json);
+        }
+        let read_json = |name: &str| -> Result<serde_json::Value> {
+            let path = dir.join(name);
+            let text = std::fs::read_to_string(&path).map_err(|e| PreprocessError::Tokenizer {
+                path: path.clone(),
+                reason: format!("{e} (an Eagle processor directory holds tokenizer.json, or vocab.json, merges.txt and tokenizer_config.json)"),
+            })?;
+            serde_json::from_str(&text).map_err(|e| PreprocessError::Tokenizer {
+                path,
+                reason: format!("not valid JSON: {e}"),
+            })
+        };
+        let vocab = read_json("vocab.json")?;
+        let config = read_json("tokenizer_config.json")?;
+        let merges_path = dir.join("merges.txt");
+        let merges_text =
+            std::fs::read_to_string(&merges_path).map_err(|e| PreprocessError::Tokenizer {
+                path: merges_path.clone(),
+                reason: e.to_string(),
+            })?;
+        let mut merges = Vec::new();
+        for (i, line) in merges_text.lines().enumerate() {
+            if line.starts_with("#version") || line.is_empty() {
+                continue;
+            }
+            let Some((a, b)) = line.split_once(' ') else {
+                return Err(PreprocessError::Tokenizer {
+                    path: merges_path,
+                    reason: format!("line {}: expected two tokens separated by a space", i + 1),
+                });
+            };
+            merges.push(serde_json::json!([a, b]));
+        }
+        // transformers writes the added tokens in id order, each as the config declares it.
+        let mut added: Vec<(u64, serde_json::Value)> = Vec::new();
+        if let Some(decoder) = config["added_tokens_decoder"].as_object() {
+            for (id, token) in decoder {
+                let Ok(id) = id.parse::<u64>() else {
+                    return Err(PreprocessError::Tokenizer {
+                        path: dir.join("tokenizer_config.json"),
+                        reason: format!("added_tokens_decoder key `{id}` is not a token id"),
+                    });
+                };
+                let flag = |name: &str, default: bool| token[name].as_bool().unwrap_or(default);
+                added.push((
+                    id,
+                    serde_json::json!({
+                        "id": id,
+                        "content": token["content"].as_str().unwrap_or_default(),
+                        "single_word": flag("single_word", false),
+                        "lstrip": flag("lstrip", false),
+                        "rstrip": flag("rstrip", false),
+                        "normalized": flag("normalized", false),
+                        "special": flag("special", true),
+                    }),
+                ));
+            }
+        }
+        added.sort_by_key(|(id, _)| *id);
+        let tokenizer = serde_json::json!({
+            "version": "1.0",
+            "truncation": null,
+            "padding": null,
+            "added_tokens": added.into_iter().map(|(_, t)| t).collect::<Vec<_>>(),
+            "normalizer": {"type": "NFC"},
+            "pre_tokenizer": {"type": "Sequence", "pretokenizers": [
+                {"type": "Split", "pattern": {"Regex": QWEN2_SPLIT}, "behavior": "Isolated", "invert": false},
+                {"type": "ByteLevel", "add_prefix_space": false, "trim_offsets": true, "use_regex": false}
+            ]},
+            "post_processor": {"type": "TemplateProcessing",
+                "single": [{"Sequence": {"id": "A", "type_id": 0}}],
+                "pair": [{"Sequence": {"id": "A", "type_id": 0}}, {"Sequence": {"id": "B", "type_id": 1}}],
+                "special_tokens": {}},
+            "decoder": {"type": "ByteLevel", "add_prefix_space": true, "trim_offsets": true, "use_regex": true},
+            "model": {"type": "BPE", "dropout": null, "unk_token": null,
+                "continuing_subword_prefix": "", "end_of_word_suffix": "", "fuse_unk": false,
+                "byte_fallback": false, "ignore_merges": false, "vocab": vocab, "merges": merges}
+        });
+        let tokenizer: Tokenizer =
+            tokenizer
+                .to_string()
+                .parse()
+                .map_err(|e| PreprocessError::Tokenizer {
+                    path: dir.join("vocab.json"),
+                    reason: format!("cannot assemble the Qwen2 tokenizer: {e}"),
+                })?;
         Ok(Self { tokenizer })
     }
 

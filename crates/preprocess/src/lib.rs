@@ -25,6 +25,6 @@ pub use image::{
     resize_with_pad_with, to_model_image, torch_resize_bicubic_aa, torch_resize_with_pad,
     ImagePreprocessor, ModelImage, PilVersion, ResizeMethod, RgbImage, MAX_DECODED_IMAGE_BYTES,
 };
-pub use normalize::{NormMode, Normalizer, RelativeActions};
+pub use normalize::{GrootProcessor, NormMode, Normalizer, RelativeActions};
 pub use prompt::{discretize_state, format_prompt, PromptFormat, PromptTokenizer, Tokenized};
 pub use sentencepiece::{SentencePiece, SpmError};

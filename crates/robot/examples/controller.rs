@@ -2,6 +2,12 @@
 //!
 //!     cargo run --release -p vla-robot --example controller -- weights/demo weights/demo/example.png
 //!
+//! The same loop runs a GR00T N1.5 checkpoint (its config says which family; GR00T takes the
+//! Eagle processor directory as its tokenizer):
+//!
+//!     cargo run --release -p vla-robot --example controller -- \
+//!         tests/fixtures/groot_tiny/lerobot weights/demo/example.png tests/fixtures/groot_tiny/eagle
+//!
 //! Each tick hands the controller one action; the runner re-plans when the executed prefix
 //! of the current chunk (its AutoHorizon horizon) is used up.
 
@@ -17,25 +23,38 @@ fn main() -> Result<(), Box<dyn Error>> {
         args.next()
             .unwrap_or_else(|| "weights/demo/example.png".into()),
     );
+    let tokenizer = args.next().map(PathBuf::from);
 
     // Large per-layer buffers are reused instead of being zero-filled by the kernel anew.
     vla_robot::retain_freed_buffers();
-    let policy = RobotPolicy::load(&checkpoint, None, Precision::F32, &Device::Cpu)?;
-    let camera = policy
-        .camera_names()
-        .first()
-        .cloned()
-        .ok_or("checkpoint declares no camera")?;
+    let policy = RobotPolicy::load(
+        &checkpoint,
+        tokenizer.as_deref(),
+        Precision::F32,
+        &Device::Cpu,
+    )?;
+    println!(
+        "{} policy, cameras {:?}",
+        policy.model().family().name(),
+        policy.camera_names()
+    );
+    // π0.5 masks a camera it is not given; GR00T needs a frame from every camera.
+    let mut cameras = policy.camera_names();
+    if !policy.spec().every_camera_required {
+        cameras.truncate(1);
+    }
+    let state_dim = policy.required_state_dim().unwrap_or(8);
     let strategy: Strategy = "autohorizon".parse()?;
     let mut runner = ChunkRunner::new(policy, strategy);
 
     let frame = vla_robot::load_image(&image_path)?;
     for tick in 0..60 {
         // A real controller grabs a fresh frame and reads its joint encoders here.
+        // (One frame stands in for every camera given here.)
         let observation = Observation {
-            images: vec![(camera.clone(), frame.clone())],
+            images: cameras.iter().map(|c| (c.clone(), frame.clone())).collect(),
             prompt: "pick up the red block".into(),
-            state: Some(vec![0.0; 8]),
+            state: Some(vec![0.0; state_dim]),
         };
         let action = runner.step(&observation)?;
         if tick % 10 == 0 {

@@ -2,24 +2,32 @@
 //! from one dependency.
 //!
 //! * [`RobotPolicy`] — camera frames by name, the instruction and the raw joint state in; the
-//!   checkpoint's own preprocessing and normalisation, the model, actions in the robot's
-//!   units out. It implements autohorizon's [`ChunkPolicy`], so a [`ChunkRunner`] hands out
+//!   checkpoint's own preprocessing and normalisation, the model (π0.5 or GR00T N1.5, as the
+//!   checkpoint's config says: [`Family`]), actions in the robot's units out. It implements autohorizon's [`ChunkPolicy`], so a [`ChunkRunner`] hands out
 //!   one action per control tick and re-plans when the executed prefix is used up.
 //! * [`strategy_chunk`] — the one place that turns a sampled chunk into what a horizon
 //!   strategy decides on (the captured attention, the samples), for `vla infer`, `vla serve`
 //!   and the controller alike.
+//! * [`Model`] — the network of either family behind one interface (raw inputs, encode once,
+//!   sample with capture), for `vla infer --inputs` and `vla bench`.
 //! * [`OpenpiPolicy`] — the policy behind openpi's websocket protocol (`vla-server`), for a
 //!   controller that hosts the server itself.
 //!
 //! No Python, no async runtime.
 
 pub mod chunk;
+pub mod family;
+mod groot;
 pub mod openpi;
+mod pi05;
 pub mod policy;
+pub mod preprocessing;
 
 pub use chunk::{horizon_attention, mean_of_samples, strategy_chunk};
+pub use family::{Encoded, Family, Model, ModelInputs, ModelSample, RawModelInputs};
 pub use openpi::{model_name, OpenpiPolicy};
-pub use policy::{LoadOptions, Observation, RobotChunk, RobotPolicy, TOKENIZER_FILES};
+pub use policy::{RobotChunk, RobotPolicy};
+pub use preprocessing::{LoadOptions, Observation, PolicySpec, TOKENIZER_FILES};
 
 pub use autohorizon::runner::{ChunkPolicy, ChunkRunner};
 pub use autohorizon::strategy::{ChunkRequest, HorizonStrategy, PredictedChunk, Strategy};

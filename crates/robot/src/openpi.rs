@@ -31,7 +31,8 @@ use vla_server::{
     WireObservation,
 };
 
-use crate::policy::{Observation, RobotPolicy};
+use crate::policy::RobotPolicy;
+use crate::preprocessing::Observation;
 
 /// The checkpoint directory's name, skipping lerobot's generic ones
 /// (`…/tiny_f32_1cam/checkpoint`, `…/checkpoints/last/pretrained_model`).
@@ -81,12 +82,12 @@ impl OpenpiPolicy {
         model_dir: String,
         seed: u64,
     ) -> Self {
-        let cfg = policy.model().config();
+        let spec = policy.spec();
         let (image_size, declared_state_dim, chunk_size) =
-            (cfg.vision.image_size, cfg.state_dim, cfg.chunk_size);
-        let state_dim = policy.required_state_dim();
-        let action_dim = policy.action_dim();
-        let cameras = policy.camera_names();
+            (spec.image_size, spec.max_state_dim, spec.chunk_size);
+        let state_dim = spec.required_state_dim;
+        let action_dim = spec.action_dim;
+        let cameras = spec.camera_names();
         let request = strategy.request();
         OpenpiPolicy {
             policy,

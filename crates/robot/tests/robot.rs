@@ -25,7 +25,7 @@ fn uncertainty_samples_share_one_prefix_pass_and_the_mean_chunk_is_executed() {
     let mut runner = ChunkRunner::new(policy, strategy);
     let first = runner.step(&observation()).unwrap();
     assert_eq!(
-        runner.policy().model().prefix_passes(),
+        runner.policy().model().encode_passes(),
         1,
         "4 samples must cost one prefix pass"
     );
@@ -39,7 +39,7 @@ fn uncertainty_samples_share_one_prefix_pass_and_the_mean_chunk_is_executed() {
     let chunk = policy
         .predict_chunk(&observation(), &request, None)
         .unwrap();
-    assert_eq!(policy.model().prefix_passes(), 1);
+    assert_eq!(policy.model().encode_passes(), 1);
     assert_eq!(chunk.samples.len(), 4);
     assert_ne!(chunk.samples[0], chunk.samples[1]);
     for (i, mean) in chunk.actions.iter().enumerate() {
@@ -72,7 +72,7 @@ fn autohorizon_in_the_loop_replans_after_its_horizon() {
     // Every chunk but the last was executed up to its horizon, then the runner re-planned.
     let executed: usize = horizons[..horizons.len() - 1].iter().sum();
     assert!(executed < 60 && executed + horizons[horizons.len() - 1] >= 60);
-    assert_eq!(runner.policy().model().prefix_passes(), horizons.len());
+    assert_eq!(runner.policy().model().encode_passes(), horizons.len());
 }
 
 #[test]

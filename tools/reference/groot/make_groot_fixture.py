@@ -9,7 +9,9 @@ Writes, under --out:
               sharded safetensors + model.safetensors.index.json (names `backbone.eagle_model.…`,
               `action_head.…`)
   lerobot/    the same weights as lerobot's GrootPolicy.save_pretrained writes them
-              (config.json with "type": "groot", model.safetensors, names `_groot_model.…`)
+              (config.json with "type": "groot", model.safetensors, names `_groot_model.…`), with
+              the pre/post-processors (policy_{pre,post}processor.json and their min-max stats) as
+              make_groot_pre_post_processors(...) then .save_pretrained write them
   eagle/      the Eagle 2.5 config and tokenizer files the model and processor were built from
               (lerobot reads them from $HF_LEROBOT_HOME/lerobot/eagle2hg-processor-groot-n1p5;
               published GR00T checkpoints do not carry them), plus tokenizer.json
@@ -532,12 +534,16 @@ def image_processor_returns_tensors():
     processor_groot._groot_fixture_patched = True
 
 
-def preprocess(policy_config, frames, state, stats):
+def make_processors(policy_config, stats):
     from lerobot.policies.groot.processor_groot import make_groot_pre_post_processors
 
+    return make_groot_pre_post_processors(policy_config, dataset_stats=stats)
+
+
+def preprocess(policy_config, frames, state, stats):
     image_processor_returns_tensors()
 
-    pre, post = make_groot_pre_post_processors(policy_config, dataset_stats=stats)
+    pre, post = make_processors(policy_config, stats)
     batch = {**frames, "observation.state": state, "task": TASK}
     return pre(batch), post
 
@@ -639,6 +645,13 @@ def main(argv=None) -> int:
 
     # lerobot's postprocessor on the model output (it keeps the last step of the chunk).
     post_action = post(actions[:, :, :])
+    # ... and on every step of the chunk, one (B, D) row at a time: the chunk a robot executes.
+    robot_actions = torch.stack(
+        [torch.as_tensor(post(actions[:, t, :].clone())) for t in range(actions.shape[1])], dim=1)
+    # The processors as lerobot saves them beside the policy (their stats in safetensors).
+    pre_for_save, post_for_save = make_processors(policy_config, norm_stats)
+    pre_for_save.save_pretrained(str(out / "lerobot"))
+    post_for_save.save_pretrained(str(out / "lerobot"))
 
     ref = {
         "input_ids": inputs["eagle_input_ids"].to(torch.int64).contiguous(),
@@ -654,6 +667,7 @@ def main(argv=None) -> int:
         "self_attention": self_attention.contiguous(),
         "cross_attention": cross_attention.contiguous(),
         "post_action": torch.as_tensor(post_action).to(torch.float32).contiguous(),
+        "robot_actions": robot_actions.to(torch.float32).contiguous(),
         "robot_state": robot_state.contiguous(),
         "state_min": norm_stats["observation.state"]["min"],
         "state_max": norm_stats["observation.state"]["max"],

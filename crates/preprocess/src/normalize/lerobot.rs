@@ -28,7 +28,7 @@ impl ProcessorFile {
 
 #[derive(Deserialize)]
 pub(super) struct ProcessorStep {
-    registry_name: Option<String>,
+    pub(super) registry_name: Option<String>,
     /// Each reader parses the configs of its own steps; others may hold anything.
     pub(super) config: Option<serde_json::Value>,
     state_file: Option<String>,
@@ -89,43 +89,89 @@ pub(super) fn load_feature(
     let Some((sa, sb)) = mode.stat_names() else {
         return Ok(None);
     };
-    let Some(file) = &step.state_file else {
+    let Some(stats) = StateFile::open(dir, config_path, index, step)? else {
         return Ok(None); // no stats saved: lerobot skips normalisation
     };
-    // lerobot writes a file name beside the processor file; anything else would read the
-    // directory itself or a file outside the checkpoint.
-    let plain = !file.contains(['/', '\\'])
-        && matches!(
-            Path::new(file).components().collect::<Vec<_>>()[..],
-            [std::path::Component::Normal(_)]
-        );
-    if !plain {
-        return Err(bad(
-            config_path,
-            &format!("steps[{index}].state_file"),
-            format!(
-                "must name a safetensors file in the checkpoint directory, got `{}`",
-                file.escape_debug()
-            ),
-        ));
-    }
-    let st_path = dir.join(file);
-    let bytes = std::fs::read(&st_path).map_err(|e| bad(&st_path, "-", e.to_string()))?;
-    let tensors = safetensors::SafeTensors::deserialize(&bytes)
-        .map_err(|e| bad(&st_path, "-", e.to_string()))?;
     // lerobot would silently skip a feature whose stats are absent; a π0.5 checkpoint
     // configured for quantiles without them is broken, so say so.
     let read = |stat: &str| -> Result<Vec<f64>> {
         let name = format!("{key}.{stat}");
-        let t = tensors.tensor(&name).map_err(|_| {
+        stats.values(&name)?.ok_or_else(|| {
             bad(
-                &st_path,
+                &stats.path,
                 &name,
                 format!("missing; {mode:?} normalisation needs {sa} and {sb}"),
             )
-        })?;
+        })
+    };
+    let (a, b) = (read(sa)?, read(sb)?);
+    if a.len() != b.len() {
+        return Err(bad(
+            &stats.path,
+            key,
+            format!("{sa} has {} values, {sb} has {}", a.len(), b.len()),
+        ));
+    }
+    Ok(Some(FeatureStats {
+        mode,
+        flavor: Flavor::Lerobot { eps },
+        a,
+        b,
+        origin: stats.path.display().to_string(),
+    }))
+}
+
+/// A processor step's `state_file`: the safetensors of `<feature>.<stat>` tensors beside the
+/// processor file.
+pub(super) struct StateFile {
+    pub(super) path: std::path::PathBuf,
+    bytes: Vec<u8>,
+}
+
+impl StateFile {
+    /// Step `index` of `config_path`'s state file, `None` when the step saved none.
+    pub(super) fn open(
+        dir: &Path,
+        config_path: &Path,
+        index: usize,
+        step: &ProcessorStep,
+    ) -> Result<Option<Self>> {
+        let Some(file) = &step.state_file else {
+            return Ok(None);
+        };
+        // lerobot writes a file name beside the processor file; anything else would read the
+        // directory itself or a file outside the checkpoint.
+        let plain = !file.contains(['/', '\\'])
+            && matches!(
+                Path::new(file).components().collect::<Vec<_>>()[..],
+                [std::path::Component::Normal(_)]
+            );
+        if !plain {
+            return Err(bad(
+                config_path,
+                &format!("steps[{index}].state_file"),
+                format!(
+                    "must name a safetensors file in the checkpoint directory, got `{}`",
+                    file.escape_debug()
+                ),
+            ));
+        }
+        let path = dir.join(file);
+        let bytes = std::fs::read(&path).map_err(|e| bad(&path, "-", e.to_string()))?;
+        safetensors::SafeTensors::deserialize(&bytes)
+            .map_err(|e| bad(&path, "-", e.to_string()))?;
+        Ok(Some(Self { path, bytes }))
+    }
+
+    /// Tensor `name` as f64 values (stored F32 or F64), `None` if the file lacks it.
+    pub(super) fn values(&self, name: &str) -> Result<Option<Vec<f64>>> {
+        let tensors = safetensors::SafeTensors::deserialize(&self.bytes)
+            .map_err(|e| bad(&self.path, "-", e.to_string()))?;
+        let Ok(t) = tensors.tensor(name) else {
+            return Ok(None);
+        };
         let data = t.data();
-        Ok(match t.dtype() {
+        Ok(Some(match t.dtype() {
             safetensors::Dtype::F32 => data
                 .chunks_exact(4)
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64)
@@ -136,26 +182,11 @@ pub(super) fn load_feature(
                 .collect(),
             other => {
                 return Err(bad(
-                    &st_path,
-                    &name,
+                    &self.path,
+                    name,
                     format!("dtype {other:?} not supported (want F32 or F64)"),
                 ))
             }
-        })
-    };
-    let (a, b) = (read(sa)?, read(sb)?);
-    if a.len() != b.len() {
-        return Err(bad(
-            &st_path,
-            key,
-            format!("{sa} has {} values, {sb} has {}", a.len(), b.len()),
-        ));
+        }))
     }
-    Ok(Some(FeatureStats {
-        mode,
-        flavor: Flavor::Lerobot { eps },
-        a,
-        b,
-        origin: st_path.display().to_string(),
-    }))
 }

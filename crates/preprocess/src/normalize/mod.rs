@@ -19,11 +19,13 @@ use std::path::Path;
 
 use crate::error::{PreprocessError, Result, Warning};
 
+mod groot;
 mod lerobot;
 mod openpi;
 mod relative;
 mod stats;
 
+pub use groot::{GrootProcessor, MinMax};
 pub use relative::RelativeActions;
 pub use stats::NormMode;
 use stats::{FeatureStats, Flavor};

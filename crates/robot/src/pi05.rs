@@ -1,0 +1,187 @@
+//! π0.5's preprocessing around its network, as the checkpoint's producer does it: frames
+//! resized (lerobot inside its model, openpi in its client) into the camera slots (a camera not
+//! given is masked), the state normalised and written into the prompt, actions un-normalised
+//! (and made absolute where lerobot trained on relative actions).
+
+use std::path::{Path, PathBuf};
+
+use candle_core::Tensor;
+use vla_policy::{ModelConfig, Pi05, PolicyError, Precision, PrefixInputs, Producer};
+use vla_preprocess::{
+    ImagePreprocessor, Normalizer, PromptTokenizer, RelativeActions, ResizeMethod, RgbImage,
+};
+
+use crate::family::{Family, Model, ModelInputs};
+use crate::preprocessing::{
+    camera_slot, preprocess_error, FamilyPolicy, LoadOptions, Observation, PolicySpec,
+    TOKENIZER_FILES,
+};
+
+type Result<T> = std::result::Result<T, PolicyError>;
+
+pub(crate) struct Pi05Policy {
+    model: Model,
+    cfg: ModelConfig,
+    spec: PolicySpec,
+    tokenizer: PromptTokenizer,
+    normalizer: Normalizer,
+    /// lerobot's relative actions: the state is added back to the predicted offsets.
+    relative_actions: Option<RelativeActions>,
+    images: ImagePreprocessor,
+}
+
+impl Pi05Policy {
+    /// The tokenizer first (so a missing one is reported before gigabytes of weights load),
+    /// then the stats, then the model. Returns the load warnings beside the policy.
+    pub(crate) fn load(
+        dir: &Path,
+        options: &LoadOptions,
+        precision: Precision,
+        device: &candle_core::Device,
+    ) -> Result<(Self, Vec<String>)> {
+        let tokenizer_path: PathBuf = match &options.tokenizer {
+            Some(path) => path.clone(),
+            None => TOKENIZER_FILES
+                .iter()
+                .map(|name| dir.join(name))
+                .find(|path| path.is_file())
+                .ok_or_else(|| {
+                    // Published π0.5 checkpoints do not ship PaliGemma's tokenizer; say where it is.
+                    PolicyError::Input(format!(
+                        "{} has no tokenizer.json: pass --tokenizer PATH (PaliGemma's tokenizer.json, from google/paligemma-3b-pt-224, or openpi's paligemma_tokenizer.model)",
+                        dir.display()
+                    ))
+                })?,
+        };
+        let config = ModelConfig::from_file(&dir.join("config.json"))?;
+        let tokenizer = PromptTokenizer::from_file(&tokenizer_path, config.tokenizer_max_length)
+            .map_err(preprocess_error)?
+            .with_format(options.prompt_format, config.max_state_dim);
+        let relative_actions =
+            RelativeActions::load(dir, config.relative_actions).map_err(preprocess_error)?;
+        let (normalizer, warnings) = Normalizer::load_for_asset(dir, options.asset_id.as_deref())
+            .map_err(preprocess_error)?;
+        let model = Pi05::load(dir, precision, device)?;
+        let cfg = model.config().clone();
+        let resize = match cfg.producer {
+            Producer::Lerobot => ResizeMethod::LerobotTorch,
+            Producer::Openpi => ResizeMethod::OpenpiClient,
+        };
+        let action_dim = cfg
+            .action_dim
+            .or(normalizer.action_dim())
+            .unwrap_or(cfg.max_action_dim)
+            .min(cfg.max_action_dim);
+        let spec = PolicySpec {
+            family: Family::Pi05,
+            cameras: cfg.cameras.clone(),
+            image_size: cfg.vision.image_size,
+            chunk_size: cfg.chunk_size,
+            action_width: cfg.max_action_dim,
+            action_dim,
+            // Fixed by the stats, else by config.json's state feature — unless that is
+            // `max_state_dim`, which lerobot declares for checkpoints saved without a state
+            // feature (pi05_base) and which only bounds the length.
+            required_state_dim: normalizer
+                .state_dim()
+                .or(cfg.state_dim.filter(|&n| n != cfg.max_state_dim)),
+            max_state_dim: cfg.state_dim,
+            every_camera_required: false,
+        };
+        let policy = Self {
+            images: ImagePreprocessor::with_method(cfg.vision.image_size, resize),
+            tokenizer,
+            normalizer,
+            relative_actions,
+            spec,
+            cfg,
+            model: Model::Pi05(Box::new(model)),
+        };
+        Ok((policy, warnings.into_iter().map(|w| w.0).collect()))
+    }
+}
+
+impl FamilyPolicy for Pi05Policy {
+    fn model(&self) -> &Model {
+        &self.model
+    }
+
+    fn spec(&self) -> &PolicySpec {
+        &self.spec
+    }
+
+    fn prepare(&self, observation: &Observation) -> Result<(ModelInputs, Vec<String>)> {
+        let cfg = &self.cfg;
+        let slots = cfg.cameras.len().max(1);
+        let mut frames: Vec<Option<&RgbImage>> = vec![None; slots];
+        for (name, image) in &observation.images {
+            let slot = if cfg.cameras.is_empty() {
+                0
+            } else {
+                camera_slot(&cfg.cameras, name)?
+            };
+            if frames[slot].is_some() {
+                return Err(PolicyError::Input(format!("camera `{name}` given twice")));
+            }
+            frames[slot] = Some(image);
+        }
+        let device = self.model.device();
+        let s = cfg.vision.image_size;
+        let mut images = Vec::with_capacity(slots);
+        let mut image_masks = Vec::with_capacity(slots);
+        for frame in frames {
+            let processed = self
+                .images
+                .process_optional(frame)
+                .map_err(preprocess_error)?;
+            images.push(Tensor::from_vec(processed.pixels, (3, s, s), device)?);
+            image_masks.push(processed.mask);
+        }
+        let state = observation.state.clone().unwrap_or_default();
+        if observation.state.is_some() {
+            self.spec.check_state_len(state.len())?;
+        }
+        if self.relative_actions.is_some() && state.len() < self.spec.action_dim {
+            return Err(PolicyError::Input(format!(
+                "this checkpoint predicts actions relative to the robot state: send the state ({} values or more, got {})",
+                self.spec.action_dim,
+                state.len()
+            )));
+        }
+        let normalized = self
+            .normalizer
+            .normalize_state(&state)
+            .map_err(preprocess_error)?;
+        let tokenized = self
+            .tokenizer
+            .encode(&observation.prompt, &normalized)
+            .map_err(preprocess_error)?;
+        let warnings = tokenized
+            .warning(self.tokenizer.max_len())
+            .into_iter()
+            .map(|w| w.0)
+            .collect();
+        let inputs = PrefixInputs {
+            images,
+            image_masks,
+            tokens: tokenized.tokens,
+            token_mask: tokenized.mask,
+        };
+        Ok((ModelInputs::Pi05(inputs), warnings))
+    }
+
+    fn to_robot(&self, row: &[f32], observation: &Observation) -> Result<Vec<f32>> {
+        let (width, action_dim) = (self.spec.action_width, self.spec.action_dim);
+        let mut actions = self
+            .normalizer
+            .unnormalize_actions(row, width, action_dim)
+            .map_err(preprocess_error)?;
+        if let Some(relative) = &self.relative_actions {
+            let state = observation.state.as_deref().unwrap_or_default();
+            relative
+                .to_absolute(&mut actions, action_dim, state)
+                .map_err(preprocess_error)?;
+        }
+        Ok(actions)
+    }
+}
