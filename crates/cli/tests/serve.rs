@@ -145,6 +145,18 @@ fn frame() -> (usize, usize, Vec<u8>) {
     (w, h, data)
 }
 
+/// A temporary directory holding [`frame`] as `frame.png`: (directory, PNG path).
+fn frame_png(tag: &str) -> (PathBuf, PathBuf) {
+    let dir = temp_dir(tag);
+    let (w, h, hwc) = frame();
+    let png = dir.join("frame.png");
+    image::RgbImage::from_raw(w as u32, h as u32, hwc)
+        .unwrap()
+        .save(&png)
+        .unwrap();
+    (dir, png)
+}
+
 fn hwc_to_chw(w: usize, h: usize, hwc: &[u8]) -> Vec<u8> {
     let mut out = vec![0u8; hwc.len()];
     for p in 0..w * h {
@@ -261,13 +273,8 @@ fn base_obs(image: NdArray) -> WireObservation {
 
 #[test]
 fn replies_match_vla_infer_seed_by_seed_and_sigterm_exits_cleanly() {
-    let dir = temp_dir("parity");
+    let (dir, png) = frame_png("parity");
     let (w, h, hwc) = frame();
-    let png = dir.join("frame.png");
-    image::RgbImage::from_raw(w as u32, h as u32, hwc.clone())
-        .unwrap()
-        .save(&png)
-        .unwrap();
 
     let server = ServerGuard::start(&["--seed", "7"]);
     let (mut ws, meta) = server.connect();
@@ -537,13 +544,8 @@ fn max_pending_requests_of_zero_is_refused_at_start() {
 fn groot_checkpoint_is_served_like_pi05() {
     let fixture = repo().join("tests/fixtures/groot_tiny");
     let model = (fixture.join("lerobot"), fixture.join("eagle"));
-    let dir = temp_dir("groot");
+    let (dir, png) = frame_png("groot");
     let (w, h, hwc) = frame();
-    let png = dir.join("frame.png");
-    image::RgbImage::from_raw(w as u32, h as u32, hwc.clone())
-        .unwrap()
-        .save(&png)
-        .unwrap();
     let state = [0.5f32, -1.0, 2.0, 0.0, 1.5];
     let prompt = "pick up the red block";
 

@@ -49,12 +49,7 @@ impl GrootRawInputs {
         let (_, embodiment) = file.i64s("embodiment_id", Some(&[1]))?;
         let embodiment = usize::try_from(embodiment[0])
             .map_err(|_| file.error(format!("embodiment_id {} is negative", embodiment[0])))?;
-        let noise = if file.has("noise") {
-            let (shape, values) = file.f32s("noise", None)?;
-            Some(Tensor::from_vec(values, shape, device)?)
-        } else {
-            None
-        };
+        let noise = file.optional_f32_tensor("noise", device)?;
         Ok(Self {
             inputs: GrootInputs {
                 input_ids,

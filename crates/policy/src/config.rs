@@ -109,13 +109,26 @@ struct RawConfig {
     use_relative_actions: Option<bool>,
 }
 
-/// One entry of `input_features` / `output_features` (lerobot's `PolicyFeature`).
-#[derive(Deserialize)]
-struct Feature {
+/// One entry of `input_features` / `output_features` (lerobot's `PolicyFeature`), as every
+/// lerobot policy config writes it.
+#[derive(Debug, Clone, Deserialize)]
+pub struct Feature {
     #[serde(rename = "type")]
-    kind: Option<String>,
+    pub kind: Option<String>,
     #[serde(default)]
-    shape: Vec<usize>,
+    pub shape: Vec<usize>,
+}
+
+/// The `VISUAL` entries of a lerobot `input_features` map, in file order.
+pub fn camera_features(features: &IndexMap<String, Feature>) -> Vec<CameraFeature> {
+    features
+        .iter()
+        .filter(|(_, f)| f.kind.as_deref() == Some("VISUAL"))
+        .map(|(name, f)| CameraFeature {
+            name: name.clone(),
+            shape: f.shape.clone(),
+        })
+        .collect()
 }
 
 /// The `"architecture"` object: the backbone's own config types, so the schema is theirs.
@@ -264,16 +277,11 @@ impl ModelConfig {
                 }
             }
         }
-        let mut cameras: Vec<CameraFeature> = raw
+        let mut cameras = raw
             .input_features
-            .iter()
-            .flatten()
-            .filter(|(_, f)| f.kind.as_deref() == Some("VISUAL"))
-            .map(|(name, f)| CameraFeature {
-                name: name.clone(),
-                shape: f.shape.clone(),
-            })
-            .collect();
+            .as_ref()
+            .map(camera_features)
+            .unwrap_or_default();
         if cameras.is_empty() && producer == Producer::Openpi {
             let s = vision.image_size;
             cameras = OPENPI_CAMERAS

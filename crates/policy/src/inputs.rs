@@ -94,6 +94,15 @@ impl<'a> TensorFile<'a> {
         Ok((shape, values))
     }
 
+    /// A finite f32 tensor of any shape on `device`, `None` when the file has no `key`.
+    pub fn optional_f32_tensor(&self, key: &str, device: &Device) -> Result<Option<Tensor>> {
+        if !self.has(key) {
+            return Ok(None);
+        }
+        let (shape, values) = self.f32s(key, None)?;
+        Ok(Some(Tensor::from_vec(values, shape, device)?))
+    }
+
     /// An i64 tensor's shape and values.
     pub fn i64s(&self, key: &str, shape: Option<&[usize]>) -> Result<(Vec<usize>, Vec<i64>)> {
         let (shape, bytes) = self.bytes(key, Dtype::I64, shape)?;
@@ -148,12 +157,7 @@ impl RawInputs {
             )));
         }
         let token_mask = file.mask("token_mask", Some(&token_shape))?;
-        let noise = if file.has("noise") {
-            let (shape, values) = file.f32s("noise", None)?;
-            Some(Tensor::from_vec(values, shape, device)?)
-        } else {
-            None
-        };
+        let noise = file.optional_f32_tensor("noise", device)?;
         Ok(Self {
             prefix: PrefixInputs {
                 images,

@@ -18,7 +18,7 @@ use indexmap::IndexMap;
 use serde::Deserialize;
 use vla_groot::config::embodiment_id;
 use vla_groot::GrootInputs;
-use vla_policy::config::CameraFeature;
+use vla_policy::config::{camera_features, Feature};
 use vla_policy::{CheckpointError, PolicyError, Precision};
 use vla_preprocess::eagle::{eagle_pixel_values, EagleTokenizer};
 use vla_preprocess::{GrootProcessor, RgbImage};
@@ -42,14 +42,6 @@ struct LerobotGrootConfig {
     output_features: IndexMap<String, Feature>,
     embodiment_tag: Option<String>,
     tokenizer_assets_repo: Option<String>,
-}
-
-#[derive(Deserialize)]
-struct Feature {
-    #[serde(rename = "type")]
-    kind: Option<String>,
-    #[serde(default)]
-    shape: Vec<usize>,
 }
 
 pub(crate) struct GrootPolicy {
@@ -170,15 +162,7 @@ impl GrootPolicy {
         let vision = &model.eagle_config().vision_config;
         let (image_size, tokens_per_image) = (vision.image_size, vision.tokens_per_image());
 
-        let mut cameras: Vec<CameraFeature> = config
-            .input_features
-            .iter()
-            .filter(|(_, f)| f.kind.as_deref() == Some("VISUAL"))
-            .map(|(name, f)| CameraFeature {
-                name: name.clone(),
-                shape: f.shape.clone(),
-            })
-            .collect();
+        let mut cameras = camera_features(&config.input_features);
         cameras.sort_by(|a, b| a.name.cmp(&b.name));
         if cameras.is_empty() {
             return Err(CheckpointError::BadConfig {
