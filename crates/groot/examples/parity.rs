@@ -1,0 +1,252 @@
+//! Parity and timing of a GR00T N1.5 checkpoint against a lerobot 0.5.1 reference, at any size.
+//!
+//! ```text
+//! cargo run --release -p vla-groot --example parity -- DIR [--precision f32|bf16] [--bench RUNS]
+//!     [--eagle CONFIG] [--reference FILE]
+//! ```
+//!
+//! `DIR` is an Isaac-GR00T (or LeRobot) checkpoint directory; the reference defaults to
+//! `DIR/reference.safetensors` and Eagle's config to `DIR/eagle/config.json` (or, where that is
+//! missing, the one GR00T N1.5 ships with). Made for the full-size random checkpoint of
+//! `tools/reference/groot/make_full_size.sh` (the tiny committed fixture works too:
+//! `DIR=tests/fixtures/groot_tiny/isaac --reference tests/fixtures/groot_tiny/reference.safetensors
+//! --eagle tests/fixtures/groot_tiny/eagle/config.json`).
+//!
+//! Prints max |Δ| against the reference of the backbone features, the VL features, the actions and
+//! the DiT's self- and cross-attention at the reference's captured step(s). With `--bench RUNS`
+//! it then times one warm-up and RUNS runs of encode (backbone + VL self-attention) and of the
+//! denoising steps (no capture), printing each median. Last, the peak RSS (VmHWM) over loading
+//! and over what came after it (parity pass and runs; VmHWM is reset through
+//! /proc/self/clear_refs after loading) — run one precision per process.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use safetensors::{Dtype, SafeTensors};
+use vla_groot::{Groot, GrootInputs};
+use vla_policy::{Precision, StepSelection};
+
+struct Array {
+    shape: Vec<usize>,
+    f32: Vec<f32>,
+    i64: Vec<i64>,
+}
+
+fn read_reference(path: &PathBuf) -> HashMap<String, Array> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let st = SafeTensors::deserialize(&bytes).expect("a safetensors file");
+    st.tensors()
+        .into_iter()
+        .map(|(name, view)| {
+            let data = view.data();
+            let (f, i) = match view.dtype() {
+                Dtype::F32 => (
+                    data.chunks_exact(4)
+                        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+                        .collect(),
+                    Vec::new(),
+                ),
+                Dtype::I64 => (
+                    Vec::new(),
+                    data.chunks_exact(8)
+                        .map(|b| i64::from_le_bytes(b.try_into().unwrap()))
+                        .collect(),
+                ),
+                Dtype::U8 => (Vec::new(), data.iter().map(|&b| b as i64).collect()),
+                other => panic!("{name}: unexpected dtype {other:?}"),
+            };
+            let array = Array {
+                shape: view.shape().to_vec(),
+                f32: f,
+                i64: i,
+            };
+            (name, array)
+        })
+        .collect()
+}
+
+fn values(t: &Tensor) -> Vec<f32> {
+    t.flatten_all()
+        .unwrap()
+        .to_dtype(candle_core::DType::F32)
+        .unwrap()
+        .to_vec1()
+        .unwrap()
+}
+
+fn max_diff(got: &[f32], want: &[f32]) -> f32 {
+    assert_eq!(got.len(), want.len(), "lengths differ");
+    got.iter()
+        .zip(want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max)
+}
+
+fn max_abs(v: &[f32]) -> f32 {
+    v.iter().fold(0.0, |m, x| m.max(x.abs()))
+}
+
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+/// Resets VmHWM to the current RSS (Linux's /proc/self/clear_refs), so that a later
+/// [`peak_rss_mib`] is the peak since now.
+fn reset_peak_rss() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v[v.len() / 2]
+}
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let mut dir = None;
+    let mut precision = Precision::F32;
+    let mut bench = 0usize;
+    let mut eagle = None;
+    let mut reference = None;
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--precision" => {
+                precision = match args.next().as_deref() {
+                    Some("f32") => Precision::F32,
+                    Some("bf16") => Precision::Bf16,
+                    other => panic!("--precision f32|bf16, got {other:?}"),
+                }
+            }
+            "--bench" => bench = args.next().and_then(|n| n.parse().ok()).expect("--bench RUNS"),
+            "--eagle" => eagle = Some(PathBuf::from(args.next().expect("--eagle CONFIG"))),
+            "--reference" => reference = Some(PathBuf::from(args.next().expect("--reference FILE"))),
+            _ if dir.is_none() => dir = Some(PathBuf::from(a)),
+            other => panic!("unexpected argument {other}"),
+        }
+    }
+    let dir = dir.expect("usage: parity DIR [--precision f32|bf16] [--bench RUNS] [--eagle CONFIG] [--reference FILE]");
+    let reference = reference.unwrap_or_else(|| dir.join("reference.safetensors"));
+    let eagle = eagle.or_else(|| Some(dir.join("eagle/config.json")).filter(|p| p.is_file()));
+    let device = Device::Cpu;
+
+    let t0 = Instant::now();
+    let model = Groot::load(&dir, eagle.as_deref(), precision, &device).expect("load");
+    let load_s = t0.elapsed().as_secs_f64();
+    let load_peak = peak_rss_mib();
+    let reset = reset_peak_rss();
+    let cfg = model.eagle_config();
+    println!(
+        "loaded {} ({precision:?}) in {load_s:.1} s; Eagle config {} (SigLIP {} x {}, Qwen3 {} wide)",
+        dir.display(),
+        eagle
+            .as_ref()
+            .map_or("GR00T N1.5's own".to_string(), |p| p.display().to_string()),
+        cfg.vision_config.num_hidden_layers,
+        cfg.vision_config.hidden_size,
+        cfg.text_config.hidden_size,
+    );
+
+    let r = read_reference(&reference);
+    let pixels = &r["pixel_values"];
+    let inputs = GrootInputs {
+        input_ids: r["input_ids"].i64.iter().map(|&i| i as u32).collect(),
+        pixel_values: Tensor::from_vec(pixels.f32.clone(), pixels.shape.as_slice(), &device)
+            .unwrap(),
+        state: r["state"].f32.clone(),
+        embodiment: r["embodiment_id"].i64[0] as usize,
+    };
+    let n = &r["noise"];
+    let noise = Tensor::from_vec(n.f32.clone(), n.shape.as_slice(), &device).unwrap();
+    // The reference records the attention at the steps in `capture_steps` (all 4 where absent).
+    let steps: Vec<usize> = r
+        .get("capture_steps")
+        .map(|s| s.i64.iter().map(|&i| i as usize).collect())
+        .unwrap_or_else(|| (0..model.config().action_head_cfg.num_inference_timesteps).collect());
+    println!(
+        "inputs: {} tokens, pixel_values {:?}, embodiment {}; capture steps {steps:?}",
+        inputs.input_ids.len(),
+        pixels.shape,
+        inputs.embodiment
+    );
+
+    let t0 = Instant::now();
+    let encoded = model.encode(&inputs).expect("encode");
+    let encode_s = t0.elapsed().as_secs_f64();
+    let t0 = Instant::now();
+    let sample = model
+        .sample_encoded(&inputs, &encoded, &noise, &StepSelection::Steps(steps.clone()))
+        .expect("sample");
+    let denoise_s = t0.elapsed().as_secs_f64();
+    let report = |name: &str, got: &[f32], key: &str| {
+        if let Some(want) = r.get(key) {
+            let d = max_diff(got, &want.f32);
+            println!(
+                "  {name:<18} max |Δ| {d:.3e}   (reference max |x| {:.3e}, {} values)",
+                max_abs(&want.f32),
+                want.f32.len()
+            );
+        }
+    };
+    println!("parity ({precision:?}; first pass: encode {encode_s:.2} s, denoise {denoise_s:.2} s):");
+    report(
+        "backbone features",
+        &values(&encoded.backbone_features),
+        "backbone_features",
+    );
+    report("VL features", &values(&encoded.vl_features), "vl_features");
+    let velocities: Vec<f32> = sample.velocities.iter().flat_map(values).collect();
+    report("velocities", &velocities, "velocities");
+    report("actions", &values(&sample.actions), "actions");
+    let capture = sample.attention.expect("captured");
+    assert_eq!(capture.steps, steps);
+    report("self-attention", &capture.self_attention, "self_attention");
+    report("cross-attention", &capture.cross_attention, "cross_attention");
+
+    if bench > 0 {
+        let mut encode = Vec::new();
+        let mut denoise = Vec::new();
+        for run in 0..=bench {
+            let t0 = Instant::now();
+            let encoded = model.encode(&inputs).expect("encode");
+            let e = t0.elapsed().as_secs_f64();
+            let t0 = Instant::now();
+            let s = model
+                .sample_encoded(&inputs, &encoded, &noise, &StepSelection::None)
+                .expect("sample");
+            let d = t0.elapsed().as_secs_f64();
+            drop(s);
+            println!(
+                "  {} encode {e:.3} s, denoise {d:.3} s, chunk {:.3} s",
+                if run == 0 { "warm-up" } else { "run    " },
+                e + d
+            );
+            if run > 0 {
+                encode.push(e);
+                denoise.push(d);
+            }
+        }
+        let chunk: Vec<f64> = encode.iter().zip(&denoise).map(|(a, b)| a + b).collect();
+        println!(
+            "bench ({precision:?}, {bench} runs, median): chunk {:.3} s = encode {:.3} s + denoise {:.3} s",
+            median(chunk),
+            median(encode),
+            median(denoise)
+        );
+    }
+    let show = |p: Option<f64>| p.map_or("?".to_string(), |p| format!("{p:.0} MiB"));
+    println!(
+        "peak RSS: loading {}, after loading {} ({})",
+        show(load_peak),
+        show(peak_rss_mib()),
+        if reset {
+            "VmHWM reset after loading"
+        } else {
+            "VmHWM could not be reset: the whole process"
+        }
+    );
+}
