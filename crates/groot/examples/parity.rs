@@ -13,7 +13,8 @@
 //! --eagle tests/fixtures/groot_tiny/eagle/config.json`).
 //!
 //! Prints max |Δ| against the reference of the backbone features, the VL features, the actions and
-//! the DiT's self- and cross-attention at the reference's captured step(s). With `--bench RUNS`
+//! the DiT's self- and cross-attention at the reference's captured step(s), then the same for the
+//! action head alone, run on the reference's VL features. With `--bench RUNS`
 //! it then times one warm-up and RUNS runs of encode (backbone + VL self-attention) and of the
 //! denoising steps (no capture), printing each median. Last, the peak RSS (VmHWM) over loading
 //! and over what came after it (parity pass and runs; VmHWM is reset through
@@ -122,9 +123,16 @@ fn main() {
                     other => panic!("--precision f32|bf16, got {other:?}"),
                 }
             }
-            "--bench" => bench = args.next().and_then(|n| n.parse().ok()).expect("--bench RUNS"),
+            "--bench" => {
+                bench = args
+                    .next()
+                    .and_then(|n| n.parse().ok())
+                    .expect("--bench RUNS")
+            }
             "--eagle" => eagle = Some(PathBuf::from(args.next().expect("--eagle CONFIG"))),
-            "--reference" => reference = Some(PathBuf::from(args.next().expect("--reference FILE"))),
+            "--reference" => {
+                reference = Some(PathBuf::from(args.next().expect("--reference FILE")))
+            }
             _ if dir.is_none() => dir = Some(PathBuf::from(a)),
             other => panic!("unexpected argument {other}"),
         }
@@ -179,7 +187,12 @@ fn main() {
     let encode_s = t0.elapsed().as_secs_f64();
     let t0 = Instant::now();
     let sample = model
-        .sample_encoded(&inputs, &encoded, &noise, &StepSelection::Steps(steps.clone()))
+        .sample_encoded(
+            &inputs,
+            &encoded,
+            &noise,
+            &StepSelection::Steps(steps.clone()),
+        )
         .expect("sample");
     let denoise_s = t0.elapsed().as_secs_f64();
     let report = |name: &str, got: &[f32], key: &str| {
@@ -192,7 +205,9 @@ fn main() {
             );
         }
     };
-    println!("parity ({precision:?}; first pass: encode {encode_s:.2} s, denoise {denoise_s:.2} s):");
+    println!(
+        "parity ({precision:?}; first pass: encode {encode_s:.2} s, denoise {denoise_s:.2} s):"
+    );
     report(
         "backbone features",
         &values(&encoded.backbone_features),
@@ -205,7 +220,41 @@ fn main() {
     let capture = sample.attention.expect("captured");
     assert_eq!(capture.steps, steps);
     report("self-attention", &capture.self_attention, "self_attention");
-    report("cross-attention", &capture.cross_attention, "cross_attention");
+    report(
+        "cross-attention",
+        &capture.cross_attention,
+        "cross_attention",
+    );
+
+    // The DiT alone: the same steps on the reference's own VL features, so that what the backbone
+    // contributed to the differences above is taken out.
+    if let (Some(b), Some(v)) = (r.get("backbone_features"), r.get("vl_features")) {
+        let tensor =
+            |a: &Array| Tensor::from_vec(a.f32.clone(), a.shape.as_slice(), &device).unwrap();
+        let reference_features = vla_groot::Encoded {
+            backbone_features: tensor(b),
+            vl_features: tensor(v),
+        };
+        let dit = model
+            .sample_encoded(
+                &inputs,
+                &reference_features,
+                &noise,
+                &StepSelection::Steps(steps.clone()),
+            )
+            .expect("sample");
+        println!("action head alone, on the reference's VL features:");
+        let velocities: Vec<f32> = dit.velocities.iter().flat_map(values).collect();
+        report("velocities", &velocities, "velocities");
+        report("actions", &values(&dit.actions), "actions");
+        let capture = dit.attention.expect("captured");
+        report("self-attention", &capture.self_attention, "self_attention");
+        report(
+            "cross-attention",
+            &capture.cross_attention,
+            "cross_attention",
+        );
+    }
 
     if bench > 0 {
         let mut encode = Vec::new();
