@@ -7,6 +7,8 @@
 //!     CARGO_TARGET_DIR=/work/targets/perf cargo bench -p vla-benches --bench matmul
 //!
 //! `VLA_BENCH_SHAPES=prefix|expert|all` picks the shapes (default all), `VLA_BENCH_RUNS` the runs.
+//! First it measures this machine's f32 FMA peak and clock ([`vla_benches::peak`]); every rate
+//! is then also given as a percentage of the measured peak, in the same process.
 
 use candle_core::{DType, Device, Tensor};
 use half::bf16;
@@ -53,13 +55,29 @@ fn main() {
         Backend::detect_f32(),
         Backend::detect_bf16()
     );
+    let peak = vla_benches::peak::measure();
+    println!(
+        "FMA peak: {:.1} GFLOP/s measured ({}-lane FMA loop, {} threads) · clock {:.2} GHz \
+         (dependent adds) → {:.1} GFLOP/s at 2 FMA ports per core",
+        peak.fma_gflops,
+        peak.lanes,
+        peak.threads,
+        peak.clock_ghz,
+        peak.theoretical_gflops()
+    );
     for (label, m, n, k) in shapes {
         let x = values(m * k, 1);
         let w = values(n * k, 2);
         let wb: Vec<bf16> = w.iter().map(|&v| bf16::from_f32(v)).collect();
         let mut y = vec![0.0f32; m * n];
         let gflop = 2.0 * (m * n * k) as f64 / 1e9;
-        let rate = |s: &[f64]| format!("{:.1} GFLOP/s", gflop / (vla_benches::median(s) / 1e3));
+        let rate = |s: &[f64]| {
+            let gflops = gflop / (vla_benches::median(s) / 1e3);
+            format!(
+                "{gflops:.1} GFLOP/s ({:.0} % of peak)",
+                100.0 * gflops / peak.fma_gflops
+            )
+        };
 
         let xt = Tensor::from_vec(x.clone(), (m, k), &Device::Cpu).unwrap();
         let wt = Tensor::from_vec(w.clone(), (n, k), &Device::Cpu).unwrap();

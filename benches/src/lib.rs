@@ -3,6 +3,8 @@
 //! The benches take no timing assertions; they print one line per case, `name median min max
 //! spread`, and a JSON line per case when `VLA_BENCH_JSON=1`.
 
+pub mod peak;
+
 use std::time::Instant;
 
 /// Milliseconds of each of `runs` calls of `f`, after `warmup` discarded ones.

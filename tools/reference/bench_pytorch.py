@@ -13,6 +13,7 @@ For bfloat16 it also reports max |actions - reference actions| (the reference is
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -24,6 +25,9 @@ import torch  # noqa: E402
 from safetensors.torch import load_file  # noqa: E402
 
 from pi05_ref import load_reference_model  # noqa: E402
+
+# The environment variables that cap PyTorch's instruction sets on x86.
+CPU_CAPS = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "MKL_ENABLE_INSTRUCTIONS")
 
 
 def main():
@@ -76,6 +80,10 @@ def main():
         "runs": args.runs,
         "dtype": args.dtype,
         "torch_threads": torch.get_num_threads(),
+        # Which vectorised kernels ATen picked, and the caps it ran under (compare_pytorch.sh
+        # sets them from VLA_CPU).
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "cpu_caps": {k: os.environ[k] for k in CPU_CAPS if k in os.environ},
         "min_s": min(times),
         "times_s": [round(x, 4) for x in times],
         "steps": steps,
