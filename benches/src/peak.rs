@@ -136,8 +136,26 @@ mod x86 {
         _mm512_cvtss_f32(v)
     }
 
-    fma_loop!(fma_avx2, "avx2,fma", __m256, 8, _mm256_set1_ps, _mm256_fmadd_ps, _mm256_add_ps, first_f32_256);
-    fma_loop!(fma_avx512, "avx512f", __m512, 16, _mm512_set1_ps, _mm512_fmadd_ps, _mm512_add_ps, first_f32_512);
+    fma_loop!(
+        fma_avx2,
+        "avx2,fma",
+        __m256,
+        8,
+        _mm256_set1_ps,
+        _mm256_fmadd_ps,
+        _mm256_add_ps,
+        first_f32_256
+    );
+    fma_loop!(
+        fma_avx512,
+        "avx512f",
+        __m512,
+        16,
+        _mm512_set1_ps,
+        _mm512_fmadd_ps,
+        _mm512_add_ps,
+        first_f32_512
+    );
 
     /// Runs a chain of dependent adds (each needs the previous one's result, so one retires
     /// per cycle) and returns how many.
