@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! cargo run --release -p vla-groot --example parity -- DIR [--precision f32|bf16] [--bench RUNS]
-//!     [--eagle CONFIG] [--reference FILE]
+//!     [--eagle CONFIG] [--reference FILE] [--f64-head FILE]
 //! ```
 //!
 //! `DIR` is an Isaac-GR00T (or LeRobot) checkpoint directory; the reference defaults to
@@ -14,7 +14,10 @@
 //!
 //! Prints max |Δ| against the reference of the backbone features, the VL features, the actions and
 //! the DiT's self- and cross-attention at the reference's captured step(s), then the same for the
-//! action head alone, run on the reference's VL features. With `--bench RUNS`
+//! action head alone, run on the reference's VL features. With `--f64-head FILE` (written by
+//! `tools/reference/groot/action_head_f64.py`: lerobot's action head in float64 on the same
+//! inputs) that pass also prints max |Δ| of the engine and of the f32 reference against float64,
+//! so that the reference's own rounding can be told from the engine's. With `--bench RUNS`
 //! it then times one warm-up and RUNS runs of encode (backbone + VL self-attention) and of the
 //! denoising steps (no capture), printing each median. Last, the peak RSS (VmHWM) over loading
 //! and over what came after it (parity pass and runs; VmHWM is reset through
@@ -33,6 +36,8 @@ struct Array {
     shape: Vec<usize>,
     f32: Vec<f32>,
     i64: Vec<i64>,
+    /// F64 tensors only (`--f64-head`); their values rounded to f32 are in `f32` too.
+    f64: Vec<f64>,
 }
 
 fn read_reference(path: &PathBuf) -> HashMap<String, Array> {
@@ -42,6 +47,7 @@ fn read_reference(path: &PathBuf) -> HashMap<String, Array> {
         .into_iter()
         .map(|(name, view)| {
             let data = view.data();
+            let mut wide = Vec::new();
             let (f, i) = match view.dtype() {
                 Dtype::F32 => (
                     data.chunks_exact(4)
@@ -56,12 +62,20 @@ fn read_reference(path: &PathBuf) -> HashMap<String, Array> {
                         .collect(),
                 ),
                 Dtype::U8 => (Vec::new(), data.iter().map(|&b| b as i64).collect()),
+                Dtype::F64 => {
+                    wide = data
+                        .chunks_exact(8)
+                        .map(|b| f64::from_le_bytes(b.try_into().unwrap()))
+                        .collect();
+                    (wide.iter().map(|&x| x as f32).collect(), Vec::new())
+                }
                 other => panic!("{name}: unexpected dtype {other:?}"),
             };
             let array = Array {
                 shape: view.shape().to_vec(),
                 f32: f,
                 i64: i,
+                f64: wide,
             };
             (name, array)
         })
@@ -83,6 +97,15 @@ fn max_diff(got: &[f32], want: &[f32]) -> f32 {
         .zip(want)
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f32::max)
+}
+
+/// max |got − want| computed in f64 (`got` widened exactly).
+fn max_diff_f64(got: &[f32], want: &[f64]) -> f64 {
+    assert_eq!(got.len(), want.len(), "lengths differ");
+    got.iter()
+        .zip(want)
+        .map(|(&a, b)| (a as f64 - b).abs())
+        .fold(0.0, f64::max)
 }
 
 fn max_abs(v: &[f32]) -> f32 {
@@ -114,6 +137,7 @@ fn main() {
     let mut bench = 0usize;
     let mut eagle = None;
     let mut reference = None;
+    let mut f64_head = None;
     while let Some(a) = args.next() {
         match a.as_str() {
             "--precision" => {
@@ -133,11 +157,12 @@ fn main() {
             "--reference" => {
                 reference = Some(PathBuf::from(args.next().expect("--reference FILE")))
             }
+            "--f64-head" => f64_head = Some(PathBuf::from(args.next().expect("--f64-head FILE"))),
             _ if dir.is_none() => dir = Some(PathBuf::from(a)),
             other => panic!("unexpected argument {other}"),
         }
     }
-    let dir = dir.expect("usage: parity DIR [--precision f32|bf16] [--bench RUNS] [--eagle CONFIG] [--reference FILE]");
+    let dir = dir.expect("usage: parity DIR [--precision f32|bf16] [--bench RUNS] [--eagle CONFIG] [--reference FILE] [--f64-head FILE]");
     let reference = reference.unwrap_or_else(|| dir.join("reference.safetensors"));
     let eagle = eagle.or_else(|| Some(dir.join("eagle/config.json")).filter(|p| p.is_file()));
     let device = Device::Cpu;
@@ -254,6 +279,69 @@ fn main() {
             &capture.cross_attention,
             "cross_attention",
         );
+        if let Some(path) = &f64_head {
+            let h = read_reference(path);
+            if let Some(s) = h.get("capture_steps") {
+                let s: Vec<usize> = s.i64.iter().map(|&i| i as usize).collect();
+                assert_eq!(s, steps, "{}: other capture steps", path.display());
+            }
+            println!(
+                "action head alone against lerobot's head in float64 ({}):",
+                path.display()
+            );
+            println!(
+                "  {:<18} {:>16} {:>18} {:>18}",
+                "", "|engine - f64|", "|reference - f64|", "|engine - ref|"
+            );
+            let three = |name: &str, got: &[f32], key: &str| {
+                if let (Some(truth), Some(want)) = (h.get(key), r.get(key)) {
+                    assert!(!truth.f64.is_empty(), "{key}: not F64");
+                    println!(
+                        "  {name:<18} {:>16.3e} {:>18.3e} {:>18.3e}",
+                        max_diff_f64(got, &truth.f64),
+                        max_diff_f64(&want.f32, &truth.f64),
+                        max_diff(got, &want.f32)
+                    );
+                }
+            };
+            three("velocities", &velocities, "velocities");
+            three("actions", &values(&dit.actions), "actions");
+            three("self-attention", &capture.self_attention, "self_attention");
+            three(
+                "cross-attention",
+                &capture.cross_attention,
+                "cross_attention",
+            );
+            // Both runs above start from the reference's f32 VL features, which already carry its
+            // f32 rounding: the engine's action head again, on float64's VL features (to f32).
+            if let Some(vl) = h.get("vl_features") {
+                let features = vla_groot::Encoded {
+                    backbone_features: tensor(b),
+                    vl_features: tensor(vl),
+                };
+                let own = model
+                    .sample_encoded(
+                        &inputs,
+                        &features,
+                        &noise,
+                        &StepSelection::Steps(steps.clone()),
+                    )
+                    .expect("sample");
+                println!(
+                    "action head alone on float64's VL features (rounded to f32), |engine - f64|:"
+                );
+                let vel: Vec<f32> = own.velocities.iter().flat_map(values).collect();
+                let cap = own.attention.expect("captured");
+                for (name, got, key) in [
+                    ("velocities", vel, "velocities"),
+                    ("actions", values(&own.actions), "actions"),
+                    ("self-attention", cap.self_attention, "self_attention"),
+                    ("cross-attention", cap.cross_attention, "cross_attention"),
+                ] {
+                    println!("  {name:<18} {:>16.3e}", max_diff_f64(&got, &h[key].f64));
+                }
+            }
+        }
     }
 
     if bench > 0 {
