@@ -12,7 +12,8 @@ use crate::model_source::{is_repo_id, resolve_tokenizer_repo};
 #[derive(clap::Args, Debug)]
 pub struct CheckpointArgs {
     /// Tokenizer instead of the checkpoint's: a tokenizer.json or SentencePiece .model file,
-    /// a directory holding one, or a hub repository id (google/paligemma-3b-pt-224). Without
+    /// a directory holding one, or a hub repository id (google/paligemma-3b-pt-224); for GR00T,
+    /// the Eagle processor directory (tokenizer.json, or vocab.json + merges.txt). Without
     /// it: the checkpoint's own file, else the tokenizer_name its policy_preprocessor.json
     /// names, through the hub cache.
     #[arg(long, value_name = "FILE|DIR|OWNER/NAME")]
@@ -64,6 +65,11 @@ fn tokenizer_in(dir: &Path) -> Option<PathBuf> {
 fn tokenizer_from(given: &str) -> Result<PathBuf> {
     let path = PathBuf::from(given);
     if path.is_file() {
+        return Ok(path);
+    }
+    // GR00T's Eagle processor directory as lerobot's cache holds it: the slow tokenizer's
+    // files, which the GR00T loader assembles itself.
+    if path.is_dir() && tokenizer_in(&path).is_none() && path.join("vocab.json").is_file() {
         return Ok(path);
     }
     if path.is_dir() {

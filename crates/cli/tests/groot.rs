@@ -163,6 +163,47 @@ fn frames_prompt_and_state_run_with_the_picture_and_bad_input_is_refused() {
     );
 }
 
+/// `--tokenizer DIR` where DIR is the Eagle processor as lerobot's cache holds it (no
+/// tokenizer.json): the same actions as with the fixture's tokenizer.json.
+#[test]
+fn the_eagle_processor_directory_of_lerobots_cache_is_a_tokenizer() {
+    let slow = tempfile::tempdir().unwrap();
+    for file in [
+        "vocab.json",
+        "merges.txt",
+        "tokenizer_config.json",
+        "config.json",
+    ] {
+        std::fs::copy(fixture().join("eagle").join(file), slow.path().join(file)).unwrap();
+    }
+    let frame = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../weights/demo/example.png");
+    let front = format!("front={}", frame.display());
+    let wrist = format!("wrist={}", frame.display());
+    let args = [
+        "infer",
+        "--json",
+        "--image",
+        &front,
+        "--image",
+        &wrist,
+        "--prompt",
+        "pick up the red block",
+        "--state",
+        "0.1,0.2,-0.3,0.4,0",
+    ];
+    let run = |tokenizer: &Path| {
+        let json = ok_json(&vla(
+            &args,
+            &[
+                ("--model", &fixture().join("lerobot")),
+                ("--tokenizer", tokenizer),
+            ],
+        ));
+        json_actions(&json)
+    };
+    assert_eq!(run(slow.path()), run(&fixture().join("eagle")));
+}
+
 #[test]
 fn bench_runs_groot_and_names_the_family() {
     let json = ok_json(&vla(
