@@ -46,6 +46,12 @@ fn f32_tensor(bytes: &[u8], key: &str) -> (Vec<usize>, Vec<f32>) {
     (view.shape().to_vec(), values)
 }
 
+/// `--image` values for the fixture's two cameras, both the demo frame.
+fn camera_args() -> [String; 2] {
+    let frame = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../weights/demo/example.png");
+    ["front", "wrist"].map(|camera| format!("{camera}={}", frame.display()))
+}
+
 #[test]
 fn raw_inputs_give_lerobots_actions_and_attention_on_both_layouts() {
     let reference = std::fs::read(fixture().join("reference.safetensors")).unwrap();
@@ -112,9 +118,7 @@ fn raw_inputs_give_lerobots_actions_and_attention_on_both_layouts() {
 fn frames_prompt_and_state_run_with_the_picture_and_bad_input_is_refused() {
     let out = tempfile::tempdir().unwrap();
     let png = out.path().join("attention.png");
-    let frame = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../weights/demo/example.png");
-    let front = format!("front={}", frame.display());
-    let wrist = format!("wrist={}", frame.display());
+    let [front, wrist] = camera_args();
     let base = [
         "infer",
         "--json",
@@ -176,9 +180,7 @@ fn the_eagle_processor_directory_of_lerobots_cache_is_a_tokenizer() {
     ] {
         std::fs::copy(fixture().join("eagle").join(file), slow.path().join(file)).unwrap();
     }
-    let frame = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../weights/demo/example.png");
-    let front = format!("front={}", frame.display());
-    let wrist = format!("wrist={}", frame.display());
+    let [front, wrist] = camera_args();
     let args = [
         "infer",
         "--json",
