@@ -15,6 +15,20 @@ and server inference time (ms), and joint-velocity smoothness of the Sawyer's 7 
 (velocity v_t = Δq/dt per env step; `vel_mean` = mean ‖v_t‖, `jerk_mean` = mean ‖v_t − v_{t−1}‖/dt,
 lower is smoother).
 
+Two protocols beyond the default (instant inference):
+* `--latency D` (synchronous client, the way openpi's runtime drives a robot): every chunk
+  request costs D control ticks during which the simulator advances with the arm holding still
+  (zero hand displacement, the last gripper command); those ticks count against --max-steps,
+  which is then a wall-clock budget. Small horizons pay D ticks per replan, as a real robot
+  stalls while the policy computes.
+* `--probe`: execute every chunk whole, whatever the strategy said, and record for each action
+  index how far the executed action is from Meta-World's scripted expert at the state it was
+  executed in. With `--strategies autohorizon` this tests the paper's premise directly: does the
+  horizon the attention picked mark where the chunk stops being trustworthy?
+
+A strategy may carry an attention intervention for its server, `STRATEGY@INTERVENTION`
+(`autohorizon@mask-lang`, `static:8@var-l:0.5`: `vla serve --intervention`).
+
   python tools/eval/harness.py --model weights/mw-push-v3 --tasks push-v3 --episodes 50 --out results/
 """
 from __future__ import annotations
@@ -53,7 +67,10 @@ class Server:
     """`vla serve` on a free port; stderr forwarded to a log file."""
 
     def __init__(self, vla: str, model: str, strategy: str, seed: int, log: Path):
+        strategy, _, intervention = strategy.partition("@")
         cmd = [vla, "serve", "--model", model, "--strategy", strategy, "--seed", str(seed), "--port", "0"]
+        if intervention:
+            cmd += ["--intervention", intervention]
         self.log = open(log, "w")
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.PIPE, text=True)
         self.port = None
@@ -92,19 +109,35 @@ class Server:
         self.log.flush()
 
 
-def run_episode(policy, env: mwenv.Env, seed: int, max_steps: int) -> dict:
+def run_episode(policy, env: mwenv.Env, seed: int, max_steps: int, latency: int = 0, probe: bool = False) -> dict:
     from openpi_client import image_tools
 
     size = policy.get_server_metadata()["image_resolution"]
     env.env.seed(seed)
     obs = env.reset()
+    expert = mwenv.expert(env.task) if probe else None
     dt = float(env.env.dt)
     q_prev = env.qpos_arm()
     v_prev = None
     vel, jerk = [], []
-    horizons, rtt, infer_ms = [], [], []
-    steps, success = 0, False
-    while steps < max_steps and not success:
+    horizons, rtt, infer_ms, probes = [], [], [], []
+    steps, stall, success = 0, 0, False
+    gripper = -1.0  # Meta-World starts with the gripper open
+    done = False
+
+    def tick(a):
+        nonlocal obs, success, done, steps, q_prev, v_prev
+        obs, _r, success, done, _info = env.step(a)
+        steps += 1
+        q = env.qpos_arm()
+        v = (q - q_prev) / dt
+        vel.append(float(np.linalg.norm(v)))
+        if v_prev is not None:
+            jerk.append(float(np.linalg.norm(v - v_prev) / dt))
+        q_prev, v_prev = q, v
+        return success or done or steps >= max_steps
+
+    while steps < max_steps and not success and not done:
         frame = image_tools.resize_with_pad(env.render(), size[0], size[1])
         request = {CAMERA: frame, "observation.state": mwenv.policy_state(obs, STATE_FEATURES[0]), "prompt": env.prompt}
         t = time.perf_counter()
@@ -116,22 +149,31 @@ def run_episode(policy, env: mwenv.Env, seed: int, max_steps: int) -> dict:
         actions = np.asarray(reply["actions"], dtype=np.float64)
         h = int(reply["execution_horizon"])
         horizons.append(h)
-        for a in actions[:h]:
-            obs, _r, success, done, _info = env.step(a)
-            steps += 1
-            q = env.qpos_arm()
-            v = (q - q_prev) / dt
-            vel.append(float(np.linalg.norm(v)))
-            if v_prev is not None:
-                jerk.append(float(np.linalg.norm(v - v_prev) / dt))
-            q_prev, v_prev = q, v
-            if success or done or steps >= max_steps:
+        ended = False
+        for _ in range(latency):
+            stall += 1
+            if ended := tick(np.array([0.0, 0.0, 0.0, gripper])):
                 break
-    return {
+        if ended:
+            break
+        errors = []
+        for a in actions if probe else actions[:h]:
+            if probe:
+                errors.append(float(np.linalg.norm(np.clip(a[:4], -1, 1) - np.clip(expert.get_action(obs), -1, 1))))
+            gripper = float(np.clip(a[3], -1, 1))
+            if tick(a):
+                break
+        if probe:
+            probes.append({"h": h, "err": errors})
+    ep = {
         "seed": seed, "success": bool(success), "steps": steps, "chunks": len(horizons), "horizons": horizons,
         "rtt_ms_mean": float(np.mean(rtt)), "infer_ms_mean": float(np.mean(infer_ms)) if infer_ms else None,
         "vel_mean": float(np.mean(vel)) if vel else 0.0, "jerk_mean": float(np.mean(jerk)) if jerk else 0.0,
+        "stall_ticks": stall,
     }
+    if probe:
+        ep["probe"] = probes
+    return ep
 
 
 def summarize(episodes: list[dict]) -> dict:
@@ -154,6 +196,7 @@ def summarize(episodes: list[dict]) -> dict:
         if any(e["infer_ms_mean"] is not None for e in episodes) else None,
         "vel_mean": float(np.mean([e["vel_mean"] for e in episodes])),
         "jerk_mean": float(np.mean([e["jerk_mean"] for e in episodes])),
+        "stall_ticks_mean": float(np.mean([e.get("stall_ticks", 0) for e in episodes])),
     }
 
 
@@ -168,11 +211,16 @@ def run_suite(args) -> dict:
     strategies = args.strategies or default_strategies(p)
     results_path = out / "results.json"
     results = json.loads(results_path.read_text()) if (args.resume and results_path.exists()) else {}
+    for name, value in (("latency_ticks", args.latency), ("probe", args.probe), ("max_steps", args.max_steps)):
+        if results.get("meta", {}).get(name, value) != value:
+            sys.exit(f"harness: --resume with {name}={value}, but {results_path} was run with "
+                     f"{results['meta'][name]}; use another --out")
     results.setdefault("meta", {})
     results["meta"].update({
         "model": str(args.model), "chunk": p, "tasks": args.tasks, "strategies": strategies,
         "episodes": args.episodes, "eval_seed_base": args.seed_base, "max_steps": args.max_steps,
         "server_seed": args.server_seed, "vla": args.vla, "render": args.render,
+        "latency_ticks": args.latency, "probe": args.probe,
         "command": " ".join(sys.argv),
     })
     cells = results.setdefault("cells", {})
@@ -191,7 +239,8 @@ def run_suite(args) -> dict:
                 t0 = time.time()
                 while len(cell["episodes_data"]) < args.episodes:
                     ep = len(cell["episodes_data"])
-                    cell["episodes_data"].append(run_episode(policy, envs[task], args.seed_base + ep, args.max_steps))
+                    cell["episodes_data"].append(run_episode(policy, envs[task], args.seed_base + ep, args.max_steps,
+                                                                  args.latency, args.probe))
                 cell["summary"] = summarize(cell["episodes_data"])
                 cell["wall_s"] = round(time.time() - t0, 1)
                 sm = cell["summary"]
@@ -217,6 +266,10 @@ def main():
     ap.add_argument("--max-steps", type=int, default=200)
     ap.add_argument("--seed-base", type=int, default=EVAL_SEED_BASE)
     ap.add_argument("--server-seed", type=int, default=0)
+    ap.add_argument("--latency", type=int, default=0, metavar="TICKS",
+                    help="control ticks the arm holds still while each chunk is computed (counted in --max-steps)")
+    ap.add_argument("--probe", action="store_true",
+                    help="execute every chunk whole and record each action's distance to the scripted expert")
     ap.add_argument("--render", type=int, default=64, help="camera frame size sent to the server")
     ap.add_argument("--vla", default=os.environ.get("VLA", "/work/bin/vla"))
     ap.add_argument("--out", required=True)

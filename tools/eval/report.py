@@ -4,7 +4,9 @@
 
 report.md: (1) success per strategy and task (the paper's main / more-baselines tables),
 (2) the static-horizon curve, (3) horizon distributions of the adaptive strategies,
-(4) AutoHorizon vs the static e nearest its mean horizon (paper Tab. "Nearest Static Oracle").
+(4) AutoHorizon vs the static e nearest its mean horizon (paper Tab. "Nearest Static Oracle"),
+(5) for `--probe` runs, whether the chosen horizon marks where the chunk stops matching the
+scripted expert (error inside vs after the horizon, by index, rank correlation).
 """
 from __future__ import annotations
 
@@ -30,9 +32,14 @@ def write_report(out: Path) -> str:
     meta, cells = res["meta"], res["cells"]
     tasks = meta["tasks"]
     strategies = [s for s in meta["strategies"] if any(f"{t}|{s}" in cells for t in tasks)]
+    latency = meta.get("latency_ticks", 0)
+    protocol = (f"synchronous inference latency {latency} ticks a chunk (arm held, counted in the budget)"
+                if latency else "instant inference")
+    if meta.get("probe"):
+        protocol += "; probe: every chunk executed whole"
     lines = [f"# Closed-loop results: `{meta['model']}` (chunk p = {meta['chunk']})", "",
              f"Command: `{meta['command']}`  ", f"Held-out positions: env seeds {meta['eval_seed_base']}+episode; "
-             f"max {meta['max_steps']} steps; server noise seed {meta['server_seed']}.", "",
+             f"max {meta['max_steps']} steps; server noise seed {meta['server_seed']}; {protocol}.", "",
              "## Success rate (%, ± binomial standard error, successes/episodes)", "",
              "| strategy | " + " | ".join(tasks) + " | mean |", "|---|" + "---|" * (len(tasks) + 1)]
     for s in strategies:
@@ -46,8 +53,9 @@ def write_report(out: Path) -> str:
                 row.append("–")
         lines.append(f"| `{s}` | " + " | ".join(row) + f" | {100 * np.mean(rates):.0f} |" if rates else " | – |")
     lines += ["", "## Per cell", "",
-              "| task | strategy | success | mean e | chunks/ep | steps/ep | steps to success | server infer ms | round trip ms | ‖v‖ mean | jerk mean |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| task | strategy | success | mean e | chunks/ep | steps/ep | steps to success | server infer ms | round trip ms | ‖v‖ mean | jerk mean |"
+              + (" stalled ticks/ep |" if latency else ""),
+              "|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if latency else "")]
     for t in tasks:
         for s in strategies:
             c = cells.get(f"{t}|{s}")
@@ -57,7 +65,8 @@ def write_report(out: Path) -> str:
             sts = f"{sm['steps_to_success_mean']:.1f}" if sm["steps_to_success_mean"] is not None else "–"
             lines.append(f"| {t} | `{s}` | {_pct(sm)} | {sm['horizon_mean']:.2f} | {sm['chunks_mean']:.1f} | "
                          f"{sm['steps_mean']:.1f} | {sts} | {sm['infer_ms_mean'] or 0:.1f} | {sm['rtt_ms_mean']:.1f} | "
-                         f"{sm['vel_mean']:.3f} | {sm['jerk_mean']:.1f} |")
+                         f"{sm['vel_mean']:.3f} | {sm['jerk_mean']:.1f} |"
+                         + (f" {sm.get('stall_ticks_mean', 0):.1f} |" if latency else ""))
     # AutoHorizon vs nearest static
     lines += ["", "## AutoHorizon vs the static e nearest its mean horizon", "",
               "| task | AutoHorizon mean e (m) | AutoHorizon | nearest static e | static success | best static (e) |",
@@ -91,12 +100,58 @@ def write_report(out: Path) -> str:
             dists[(t, s)] = hs
             lines.append(f"| {t} | `{s}` | {hs.mean():.2f} | {np.median(hs):.0f} | {np.percentile(hs, 10):.0f} | "
                          f"{np.percentile(hs, 90):.0f} | {hs.min()} | {hs.max()} |")
+    if meta.get("probe"):
+        lines += _probe_section(tasks, strategies, cells, meta["chunk"])
     _plots(out, tasks, statics, cells, dists, meta["chunk"])
     lines += ["", "![static-horizon curve](static_curve.png)", "", "![horizon distributions](horizons.png)", ""]
     text = "\n".join(lines)
     (out / "report.md").write_text(text)
     print(text)
     return text
+
+
+def _ranks(x):
+    order = np.argsort(x, kind="stable")
+    r = np.empty(len(x))
+    r[order] = np.arange(len(x))
+    for v in np.unique(x):  # ties share their mean rank
+        r[x == v] = r[x == v].mean()
+    return r
+
+
+def spearman(x, y) -> float:
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if len(x) < 3 or x.std() == 0 or y.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(_ranks(x), _ranks(y))[0, 1])
+
+
+def _probe_section(tasks, strategies, cells, p):
+    lines = ["", "## Probe: does the horizon mark where the chunk stops matching the expert?", "",
+             "Every chunk executed whole; err = ‖a − expert(s)‖ of each executed action at the state it "
+             "ran in (Meta-World's scripted policy, actions clipped to [−1, 1]). Only full chunks (the "
+             "episode did not end inside them). ρ: Spearman rank correlation over chunks.", "",
+             "| task | strategy | chunks | mean h | err before h | err from h on | "
+             "ρ(h, err of actions p/2…p) | err by index 0, p/4, p/2, 3p/4, p−1 |",
+             "|---|---|---|---|---|---|---|---|"]
+    for t in tasks:
+        for s in strategies:
+            c = cells.get(f"{t}|{s}")
+            if not c:
+                continue
+            full = [pr for e in c["episodes_data"] for pr in e.get("probe", []) if len(pr["err"]) == p]
+            if not full:
+                continue
+            errs = np.array([pr["err"] for pr in full])
+            hs = np.array([pr["h"] for pr in full])
+            before = np.concatenate([e[:h] for e, h in zip(errs, hs)])
+            after = np.concatenate([e[h:] for e, h in zip(errs, hs)])
+            late = errs[:, p // 2:].mean(axis=1)
+            idx = [0, p // 4, p // 2, 3 * p // 4, p - 1]
+            by_index = " / ".join(f"{errs[:, i].mean():.3f}" for i in idx)
+            lines.append(f"| {t} | `{s}` | {len(full)} | {hs.mean():.2f} | {before.mean():.3f} | "
+                         f"{after.mean() if len(after) else float('nan'):.3f} | {spearman(hs, late):+.2f} | {by_index} |")
+    return lines
 
 
 def _plots(out, tasks, statics, cells, dists, p):

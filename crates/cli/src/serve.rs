@@ -5,8 +5,8 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use vla_robot::{
-    model_name, Device, OpenpiPolicy, Precision, RobotPolicy, ServeConfig, Server, ShutdownHandle,
-    Strategy,
+    model_name, Device, Intervention, Model, OpenpiPolicy, Precision, RobotPolicy, ServeConfig,
+    Server, ShutdownHandle, Strategy,
 };
 use vla_server::{DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_MAX_PENDING_REQUESTS};
 
@@ -37,6 +37,10 @@ pub struct ServeArgs {
     /// Seed of the first chunk's noise; each served chunk uses the next one.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Attention intervention at every expert layer and step (π0.5): mask-lang | var-l:ALPHA,
+    /// as on `vla infer`; for closed-loop runs of the paper's supplement.
+    #[arg(long)]
+    intervention: Option<Intervention>,
     /// Larger requests are refused (close 1009).
     #[arg(long, default_value_t = DEFAULT_MAX_MESSAGE_BYTES)]
     max_message_bytes: usize,
@@ -63,6 +67,14 @@ pub fn run(args: ServeArgs) -> Result<()> {
         eprintln!("warning: {warning}");
     }
     policy.set_seed(args.seed);
+    if args.intervention.is_some() && matches!(policy.model(), Model::Groot(_)) {
+        anyhow::bail!(
+            "--intervention: mask-lang and var-l edit π0.5's language keys; {} is GR00T, whose \
+             action self-attention has none: drop --intervention",
+            dir.display()
+        );
+    }
+    policy.intervention = args.intervention;
     let engine = OpenpiPolicy::new(
         policy,
         args.strategy.clone(),

@@ -519,6 +519,52 @@ fn bad_requests_get_a_reason_and_the_next_client_is_served() {
 
 /// `--max-pending-requests` reaches the server's settings: 0 (every request refused) is an
 /// error before the model is loaded, naming the setting.
+/// `--intervention` reaches the served chunks: the replies are `vla infer --intervention`'s,
+/// seed for seed, and differ from the unedited policy's; GR00T refuses it before serving.
+#[test]
+fn intervention_is_served_like_vla_infer() {
+    let (dir, png) = frame_png("intervention");
+    let (w, h, hwc) = frame();
+    let obs = base_obs(NdArray::from_u8(vec![h, w, 3], hwc).unwrap());
+    for intervention in ["mask-lang", "var-l:0.5"] {
+        let server = ServerGuard::start(&["--seed", "5", "--intervention", intervention]);
+        let (mut ws, _) = server.connect();
+        let (_, acts) = actions_of(&request(&mut ws, &obs));
+        let edited = vla_infer(&png, 5, &["--intervention", intervention]).0;
+        assert_same_actions(&acts, &edited, intervention);
+        let plain = vla_infer(&png, 5, &[]).0;
+        let moved = plain
+            .iter()
+            .flatten()
+            .zip(edited.iter().flatten())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            moved > 1e-4,
+            "{intervention} left the actions unchanged ({moved})"
+        );
+    }
+
+    let fixture = repo().join("tests/fixtures/groot_tiny");
+    let mut child = spawn_serve(
+        &fixture.join("lerobot"),
+        &fixture.join("eagle"),
+        &["--intervention", "mask-lang"],
+    );
+    let status = exit_within(&mut child, Duration::from_secs(60))
+        .expect("vla serve --intervention on GR00T started serving");
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(!status.success());
+    assert!(
+        stderr.contains("--intervention")
+            && stderr.contains("GR00T")
+            && !stderr.contains("listening"),
+        "{stderr}"
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
 #[test]
 fn max_pending_requests_of_zero_is_refused_at_start() {
     let mut child = spawn_serve(
