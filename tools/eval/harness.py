@@ -11,7 +11,8 @@ executes the reply's first
 `execution_horizon` actions, and stops at `info["success"]` or --max-steps.
 
 Recorded per episode: success, steps, chunks requested, horizons chosen, client round-trip
-and server inference time (ms), and joint-velocity smoothness of the Sawyer's 7 arm joints
+and server inference time (ms), the hand-to-object distance at each request (free motion vs contact), and joint-velocity
+smoothness of the Sawyer's 7 arm joints
 (velocity v_t = Δq/dt per env step; `vel_mean` = mean ‖v_t‖, `jerk_mean` = mean ‖v_t − v_{t−1}‖/dt,
 lower is smoother).
 
@@ -121,6 +122,7 @@ def run_episode(policy, env: mwenv.Env, seed: int, max_steps: int, latency: int 
     v_prev = None
     vel, jerk = [], []
     horizons, rtt, infer_ms, probes = [], [], [], []
+    reach = []  # hand-to-object distance (m) at each chunk request: free motion vs contact
     steps, stall, success = 0, 0, False
     gripper = -1.0  # Meta-World starts with the gripper open
     done = False
@@ -149,12 +151,15 @@ def run_episode(policy, env: mwenv.Env, seed: int, max_steps: int, latency: int 
         actions = np.asarray(reply["actions"], dtype=np.float64)
         h = int(reply["execution_horizon"])
         horizons.append(h)
+        reach.append(float(np.linalg.norm(obs[4:7] - obs[0:3])))
         ended = False
         for _ in range(latency):
             stall += 1
             if ended := tick(np.array([0.0, 0.0, 0.0, gripper])):
                 break
         if ended:
+            if probe:
+                probes.append({"h": h, "err": []})
             break
         errors = []
         for a in actions if probe else actions[:h]:
@@ -169,7 +174,7 @@ def run_episode(policy, env: mwenv.Env, seed: int, max_steps: int, latency: int 
         "seed": seed, "success": bool(success), "steps": steps, "chunks": len(horizons), "horizons": horizons,
         "rtt_ms_mean": float(np.mean(rtt)), "infer_ms_mean": float(np.mean(infer_ms)) if infer_ms else None,
         "vel_mean": float(np.mean(vel)) if vel else 0.0, "jerk_mean": float(np.mean(jerk)) if jerk else 0.0,
-        "stall_ticks": stall,
+        "stall_ticks": stall, "hand_object_m": reach,
     }
     if probe:
         ep["probe"] = probes

@@ -1,6 +1,7 @@
 """Tables and plots from a harness results.json (tools/eval/harness.py writes it).
 
   python tools/eval/report.py RESULTS_DIR     -> RESULTS_DIR/report.md, static_curve.png, horizons.png
+  python tools/eval/report.py --combine DIR…   -> one success table over several runs (stdout)
 
 report.md: (1) success per strategy and task (the paper's main / more-baselines tables),
 (2) the static-horizon curve, (3) horizon distributions of the adaptive strategies,
@@ -16,6 +17,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+NEAR_M = 0.05  # hand-to-object distance under which a chunk counts as requested in contact
 
 
 def _static_e(s):
@@ -85,7 +88,10 @@ def write_report(out: Path) -> str:
         lines.append(f"| {t} | {m:.2f} | {_pct(a['summary'])} | {e_near} | {_pct(cells[f'{t}|{s_near}']['summary'])} | "
                      f"{_pct(cells[f'{t}|{best[1]}']['summary'])} (e={best[0]}) |")
     lines += ["", "## Horizon distributions (per chunk)", "",
-              "| task | strategy | mean | median | p10 | p90 | min | max |", "|---|---|---|---|---|---|---|---|"]
+              f"Near / far: chunks requested with the hand within / beyond {NEAR_M * 100:.0f} cm of the object "
+              "(the paper: horizons shorten when the robot interacts, lengthen in free motion).", "",
+              "| task | strategy | mean | median | p10 | p90 | min | max | mean near (chunks) | mean far (chunks) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     dists = {}
     for t in tasks:
         for s in strategies:
@@ -98,8 +104,12 @@ def write_report(out: Path) -> str:
             if not len(hs):
                 continue
             dists[(t, s)] = hs
+            pairs = [(h, d) for e in c["episodes_data"] for h, d in zip(e["horizons"], e.get("hand_object_m", []))]
+            near = [h for h, d in pairs if d < NEAR_M]
+            far = [h for h, d in pairs if d >= NEAR_M]
+            split = lambda g: f"{np.mean(g):.2f} ({len(g)})" if g else "–"  # noqa: E731
             lines.append(f"| {t} | `{s}` | {hs.mean():.2f} | {np.median(hs):.0f} | {np.percentile(hs, 10):.0f} | "
-                         f"{np.percentile(hs, 90):.0f} | {hs.min()} | {hs.max()} |")
+                         f"{np.percentile(hs, 90):.0f} | {hs.min()} | {hs.max()} | {split(near)} | {split(far)} |")
     if meta.get("probe"):
         lines += _probe_section(tasks, strategies, cells, meta["chunk"])
     _plots(out, tasks, statics, cells, dists, meta["chunk"])
@@ -201,5 +211,29 @@ def _plots(out, tasks, statics, cells, dists, p):
     plt.close(fig)
 
 
+def combine(dirs: list[Path]) -> str:
+    """One success table over several runs (the paper's Tab. 1 layout: strategies as rows, one
+    column per task and checkpoint), for runs made with one checkpoint per task."""
+    runs = [json.loads((d / "results.json").read_text()) for d in dirs]
+    columns = [(r, t) for r in runs for t in r["meta"]["tasks"]]
+    strategies = []
+    for r in runs:
+        strategies += [s for s in r["meta"]["strategies"] if s not in strategies]
+    head = [f"{t} (`{Path(r['meta']['model']).name}`)" for r, t in columns]
+    lines = ["| strategy | " + " | ".join(head) + " |", "|---|" + "---|" * len(columns)]
+    for s in strategies:
+        row = []
+        for r, t in columns:
+            c = r["cells"].get(f"{t}|{s}")
+            row.append(_pct(c["summary"]) if c and "summary" in c else "–")
+        lines.append(f"| `{s}` | " + " | ".join(row) + " |")
+    text = "\n".join(lines)
+    print(text)
+    return text
+
+
 if __name__ == "__main__":
-    write_report(Path(sys.argv[1]))
+    if sys.argv[1] == "--combine":
+        combine([Path(d) for d in sys.argv[2:]])
+    else:
+        write_report(Path(sys.argv[1]))

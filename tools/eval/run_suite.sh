@@ -8,7 +8,7 @@
 #   VLA=target/release/vla OUT=/tmp/res tools/eval/run_suite.sh --episodes 10 --tasks push-v3
 #
 # Env: VLA (default /work/bin/vla, else target/release/vla), OUT (default target/eval, git-ignored),
-#      MODEL (default weights/mw-push-v3), EVAL_VENV, EVAL_PROFILE (default client: the suite
+#      MODEL (default weights/mw-push-v3-s4), EVAL_VENV, EVAL_PROFILE (default client: the suite
 #      needs no torch). Extra arguments go to harness.py (--tasks, --strategies, --episodes,
 #      --max-steps, --resume, ...). Runs under nice -n 15 with one BLAS/OpenMP thread.
 set -euo pipefail
@@ -20,7 +20,7 @@ if [[ -z "$VLA" ]]; then
     if [[ -x /work/bin/vla ]]; then VLA=/work/bin/vla; else VLA="$ROOT/target/release/vla"; fi
 fi
 [[ -x "$VLA" ]] || { echo "run_suite: no vla binary at $VLA (cargo build --release -p vla-cli, or VLA=...)" >&2; exit 1; }
-MODEL="${MODEL:-weights/mw-push-v3}"
+MODEL="${MODEL:-weights/mw-push-v3-s4}"
 OUT="${OUT:-target/eval}"
 args=()
 if [[ "${1:-}" == --short ]]; then

@@ -262,6 +262,9 @@ def main(argv=None):
     ap.add_argument("--skip-capture-check", action="store_true", help="skip the run-without-capture check")
     ap.add_argument("--low-mem", action="store_true", help="build under bf16 default dtype (auto for --preset full)")
     ap.add_argument("--skip-reload-check", action="store_true", help="skip reload + rerun check")
+    ap.add_argument("--inputs-only", action="store_true",
+                    help="write the checkpoint and the inputs (no reference run): enough for `vla bench`, "
+                    "and the bf16 model is never cast to f32 (peak memory about the bf16 checkpoint's)")
     args = ap.parse_args(argv)
 
     if args.threads:
@@ -345,6 +348,15 @@ def _after_save(args, arch, config, policy, model, masked, out, ckpt, t0, n_para
     images, img_masks, tokens, token_mask, noise = make_inputs(
         config, args.cameras, masked, args.valid_tokens, vocab, args.seed
     )
+    if args.inputs_only:
+        ref = {f"image{i}": im.contiguous() for i, im in enumerate(images)}
+        ref.update({f"image_mask{i}": m.to(torch.uint8) for i, m in enumerate(img_masks)})
+        ref.update({"tokens": tokens.contiguous(), "token_mask": token_mask.to(torch.uint8), "noise": noise.contiguous()})
+        from safetensors.torch import save_file
+
+        save_file(ref, str(out / "reference.safetensors"))
+        print(f"[{time.time() - t0:6.1f}s] wrote the inputs only (--inputs-only): {out / 'reference.safetensors'}")
+        return
     capture_steps = parse_capture_steps(args.capture_steps, args.steps)
     cap = ExpertAttentionCapture(model, capture_steps)
     t_run = time.time()

@@ -28,5 +28,6 @@ pub use siglip::{SiglipConfig, VisionTower};
 /// The CPU kernel the linear layers run on this machine and the threads they use, for reports.
 pub use vla_kernels::cpu::{cpu_cap, level as cpu_level, CpuLevel};
 pub use vla_kernels::dispatch::{kernel_name, threads};
+pub use vla_kernels::matmul::many_rows_kernel_name;
 /// Call once at start-up for the engine's speed on glibc (see its docs).
 pub use vla_kernels::memory::{advise_huge_pages, retain_freed_buffers};

@@ -302,6 +302,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let ckpt_bytes = checkpoint_bytes(&dir);
     let threads = vla_backbone::threads();
     let kernel = vla_backbone::kernel_name(args.precision == Precision::Bf16);
+    let many_rows_kernel = vla_backbone::many_rows_kernel_name(args.precision == Precision::Bf16);
 
     if args.json {
         let out = json!({
@@ -311,6 +312,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             "precision": format!("{:?}", args.precision).to_lowercase(),
             "device": args.device,
             "kernel": kernel,
+            "many_rows_kernel": many_rows_kernel,
             "threads": threads,
             "runs": args.runs,
             "warmup": args.warmup,
@@ -353,11 +355,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
         })
     };
     println!(
-        "vla bench · {} ({}) · {:?} · kernel {} · {} threads · {} runs (+{} warm-up)",
+        "vla bench · {} ({}) · {:?} · kernel {} (many rows: {}) · {} threads · {} runs (+{} warm-up)",
         dir.display(),
         model.family().name(),
         args.precision,
         kernel,
+        many_rows_kernel,
         threads,
         args.runs,
         args.warmup

@@ -42,12 +42,17 @@ mod contract;
 #[cfg(target_arch = "aarch64")]
 mod neon;
 pub mod packed;
+#[cfg(target_arch = "x86_64")]
+pub mod packed_avx2;
 mod scalar;
 #[cfg(test)]
 mod tests;
 mod tiling;
 
-pub use packed::{bf16_packed_into, f32_packed_into, gemm_strided, matmul_f32_packed, Strided};
+pub use packed::{
+    bf16_packed_into, f32_packed_into, gemm_crate_f32_into, gemm_strided, many_rows_kernel_name,
+    matmul_f32_packed, Strided,
+};
 
 /// `y (m × n) = x (m × k) · wᵀ`, `w` is (n × k) f32, all row-major; `bias` (n) is added.
 pub fn matmul_f32(

@@ -1,9 +1,11 @@
-//! The `gemm` crate's packed f32 kernels (the ones candle's matmul uses), called directly:
+//! The many-row products: on AVX2 CPUs our packed GEMM ([`super::packed_avx2`]), elsewhere the
+//! `gemm` crate's packed f32 kernels (the ones candle's matmul uses), called directly:
 //! for many rows they beat the dot-product tiles (`cargo bench -p vla-benches --bench matmul`
 //! compares the two and candle's matmul in one run), and the CPU attention runs its strided
-//! products on them. bf16 weights on CPUs without AMX reach them widened, block by block
-//! ([`bf16_packed_into`]): at hundreds of rows the widening is a few percent of the products,
-//! and the packed kernels beat every bf16 dot-product tile there, `vdpbf16ps` included.
+//! products on them. bf16 weights on CPUs without AMX reach the crate's kernels widened, block
+//! by block ([`bf16_packed_in_blocks`]), which beats every bf16 dot-product tile at hundreds
+//! of rows, `vdpbf16ps` included; our AVX2 GEMM instead widens them while packing, with no
+//! separate pass (on a Zen 3 that pass made bf16 slower than f32).
 
 use std::mem::MaybeUninit;
 
@@ -11,15 +13,41 @@ use half::bf16;
 use rayon::prelude::*;
 
 use crate::bf16::to_bf16;
-use crate::dispatch::threads;
+use crate::dispatch::{threads, Backend};
 use crate::output::Output;
 
 use super::contract::{add_bias, check};
+#[cfg(target_arch = "x86_64")]
+use super::packed_avx2::Weights;
 
 /// Weight rows × K of one block [`bf16_packed_into`] widens: 2 MiB of f32, which stays in L2
 /// for the packed kernel to read, with rows enough that its per-call packing of the
 /// activations is a small part of the products.
-const WIDENED_BLOCK: (usize, usize) = (512, 1024);
+pub const WIDENED_BLOCK: (usize, usize) = (512, 1024);
+
+/// Whether the many-row products run on our AVX2 packed GEMM ([`super::packed_avx2`]) rather
+/// than the `gemm` crate: where AVX2 + FMA is this CPU's top f32 level (or `VLA_CPU` caps it
+/// there). Measured at the prefix's shapes on a Zen 3 (`cargo bench --bench prefix_gemm`), ours
+/// is about as fast as the crate in f32 and, having no separate widening pass, much faster in
+/// bf16; with AVX-512 the crate's 16-lane kernels stay.
+pub fn many_rows_on_our_avx2() -> bool {
+    cfg!(target_arch = "x86_64") && Backend::detect_f32() == Backend::Avx2
+}
+
+/// The kernel the linear layers run for many rows (the prefix, the vision tower) on this CPU,
+/// for reports: AMX tiles for bf16 where the CPU has them, else [`f32_packed_into`] /
+/// [`bf16_packed_into`]'s.
+pub fn many_rows_kernel_name(bf16_weights: bool) -> &'static str {
+    if bf16_weights && Backend::detect_bf16() == Backend::Amx {
+        return "amx-bf16-tdpbf16ps";
+    }
+    match (many_rows_on_our_avx2(), bf16_weights) {
+        (true, false) => "packed-avx2-fma",
+        (true, true) => "packed-avx2-fma-bf16-widened-in-packing",
+        (false, false) => "gemm-crate-packed-f32",
+        (false, true) => "gemm-crate-packed-f32-bf16-widened-blocks",
+    }
+}
 
 /// `y (m × n) = x (m × k) · wᵀ (+ bias)` on the packed kernels.
 pub fn matmul_f32_packed(
@@ -36,6 +64,23 @@ pub fn matmul_f32_packed(
 
 /// [`matmul_f32_packed`] into an output that may start uninitialised.
 pub fn f32_packed_into(
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    y: Output,
+    m: usize,
+    n: usize,
+    k: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if many_rows_on_our_avx2() {
+        return super::packed_avx2::gemm_into(x, Weights::F32(w), bias, y, m, n, k);
+    }
+    gemm_crate_f32_into(x, w, bias, y, m, n, k)
+}
+
+/// [`f32_packed_into`] on the `gemm` crate, whatever the CPU (benches compare the two).
+pub fn gemm_crate_f32_into(
     x: &[f32],
     w: &[f32],
     bias: Option<&[f32]>,
@@ -83,6 +128,11 @@ pub fn bf16_packed_into(
     n: usize,
     k: usize,
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if many_rows_on_our_avx2() {
+        let xr: Vec<f32> = to_bf16(x).into_iter().map(widen).collect();
+        return super::packed_avx2::gemm_into(&xr, Weights::Bf16(w), bias, y, m, n, k);
+    }
     let (rows, depth) = WIDENED_BLOCK;
     bf16_packed_in_blocks(x, w, bias, y, m, n, k, (rows, depth))
 }
@@ -90,7 +140,7 @@ pub fn bf16_packed_into(
 /// [`bf16_packed_into`] with blocks of `rows` weight rows × `depth` of K (tests use small
 /// ones).
 #[allow(clippy::too_many_arguments)]
-pub(super) fn bf16_packed_in_blocks(
+pub fn bf16_packed_in_blocks(
     x: &[f32],
     w: &[bf16],
     bias: Option<&[f32]>,

@@ -107,6 +107,73 @@ fn f32_kernels_match_the_triple_loop() {
         matmul_f32_packed(&x, &w, Some(&bias), &mut y, m, n, k);
         let err = max_err(&y, &want, k);
         assert!(err < 1e-6, "packed f32 ({m}, {n}, {k}): scaled error {err}");
+        let mut y = vec![f32::NAN; m * n];
+        gemm_crate_f32_into(&x, &w, Some(&bias), Output::from(&mut y[..]), m, n, k);
+        let err = max_err(&y, &want, k);
+        assert!(
+            err < 1e-6,
+            "gemm crate f32 ({m}, {n}, {k}): scaled error {err}"
+        );
+    }
+}
+
+/// Shapes that cross every block edge of our AVX2 packed GEMM (96 rows, 256 of K, 1024
+/// weight rows, 6 × 16 tiles) with ragged ends, besides [`SHAPES`].
+#[cfg(target_arch = "x86_64")]
+const PACKED_AVX2_SHAPES: &[(usize, usize, usize)] =
+    &[(100, 1030, 300), (97, 17, 513), (6, 16, 8), (203, 40, 7)];
+
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn our_avx2_packed_gemm_matches_the_triple_loop() {
+    use packed_avx2::{gemm_into, Weights};
+    if !Backend::available_f32().contains(&Backend::Avx2) {
+        eprintln!("skipped: this CPU (or VLA_CPU) has no AVX2 + FMA");
+        return;
+    }
+    for &(m, n, k) in SHAPES.iter().chain(PACKED_AVX2_SHAPES) {
+        let x = values(m * k, 21 + m as u64);
+        let w = values(n * k, 22 + n as u64);
+        let bias = values(n, 23);
+        let as_f64 = |v: &[f32]| v.iter().map(|&v| v as f64).collect::<Vec<_>>();
+        let want = reference(&as_f64(&x), &as_f64(&w), Some(&bias), m, n, k);
+        let mut y = vec![f32::NAN; m * n];
+        gemm_into(
+            &x,
+            Weights::F32(&w),
+            Some(&bias),
+            Output::from(&mut y[..]),
+            m,
+            n,
+            k,
+        );
+        let err = max_err(&y, &want, k);
+        assert!(
+            err < 1e-6,
+            "our packed AVX2 f32 ({m}, {n}, {k}): scaled error {err}"
+        );
+
+        // bf16 weights, widened while packed, on activations already rounded to bf16: the
+        // products are exact, so only the summation differs from the reference.
+        let wb: Vec<bf16> = w.iter().map(|&v| bf16::from_f32(v)).collect();
+        let xr: Vec<f32> = x.iter().map(|&v| bf16::from_f32(v).to_f32()).collect();
+        let wr: Vec<f64> = wb.iter().map(|v| v.to_f64()).collect();
+        let want = reference(&as_f64(&xr), &wr, None, m, n, k);
+        let mut y = vec![f32::NAN; m * n];
+        gemm_into(
+            &xr,
+            Weights::Bf16(&wb),
+            None,
+            Output::from(&mut y[..]),
+            m,
+            n,
+            k,
+        );
+        let err = max_err(&y, &want, k);
+        assert!(
+            err < 1e-6,
+            "our packed AVX2 bf16 ({m}, {n}, {k}): scaled error {err}"
+        );
     }
 }
 

@@ -1,0 +1,93 @@
+//! Many-row GEMM (the prefix's and the vision tower's linear layers) on the two packed
+//! implementations, f32 and bf16 weights: the `gemm` crate (bf16 widened into a buffer block
+//! by block first) and, on x86-64 with AVX2, ours (bf16 widened while packed). Calls
+//! alternate between the four so that drift on a shared machine hits all of them.
+//!
+//!     cargo bench -p vla-benches --bench prefix_gemm      # VLA_BENCH_RUNS (default 5)
+
+use half::bf16;
+use vla_benches::{median, runs};
+use vla_kernels::{matmul, Backend, Output};
+
+fn values(len: usize, seed: u32) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(2_654_435_761) | 1;
+    (0..len)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        })
+        .collect()
+}
+
+type Case<'a> = (&'static str, Box<dyn FnMut(&mut [f32]) + 'a>);
+
+fn main() {
+    let shapes = [
+        ("gemma2b q_proj (prefix 552 tok)", 552, 2048, 2048),
+        ("gemma2b gate_proj (prefix)", 552, 16384, 2048),
+        ("gemma2b down_proj (prefix)", 552, 2048, 16384),
+        ("siglip fc1 (3 images)", 768, 4304, 1152),
+        ("siglip fc2 (3 images)", 768, 1152, 4304),
+    ];
+    let n_runs = runs(5);
+    let peak = vla_benches::peak::measure();
+    println!(
+        "threads {} · f32 kernel {:?} · FMA peak {:.1} GFLOP/s measured, {:.1} at 2 FMA ports",
+        vla_kernels::dispatch::threads(),
+        Backend::detect_f32(),
+        peak.fma_gflops,
+        peak.theoretical_gflops()
+    );
+    for (label, m, n, k) in shapes {
+        let x = values(m * k, 1);
+        let w = values(n * k, 2);
+        let wb: Vec<bf16> = w.iter().map(|&v| bf16::from_f32(v)).collect();
+        let mut y = vec![0.0f32; m * n];
+        let mut cases: Vec<Case> = vec![
+            (
+                "gemm crate f32",
+                Box::new(|y| matmul::matmul_f32_packed(&x, &w, None, y, m, n, k)),
+            ),
+            (
+                "gemm crate bf16 (widened blocks)",
+                Box::new(|y| matmul::bf16_packed_into(&x, &wb, None, Output::from(y), m, n, k)),
+            ),
+        ];
+        #[cfg(target_arch = "x86_64")]
+        if Backend::available_f32().contains(&Backend::Avx2) {
+            use matmul::packed_avx2::{gemm_into, Weights};
+            cases.push((
+                "ours f32",
+                Box::new(|y| gemm_into(&x, Weights::F32(&w), None, Output::from(y), m, n, k)),
+            ));
+            cases.push((
+                "ours bf16",
+                Box::new(|y| gemm_into(&x, Weights::Bf16(&wb), None, Output::from(y), m, n, k)),
+            ));
+        }
+        let mut ms = vec![Vec::new(); cases.len()];
+        for run in 0..=n_runs {
+            for (c, (_, f)) in cases.iter_mut().enumerate() {
+                let t = std::time::Instant::now();
+                f(&mut y);
+                if run > 0 {
+                    ms[c].push(t.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+        }
+        let gflop = 2.0 * (m * n * k) as f64 / 1e9;
+        let base = median(&ms[0]);
+        println!("{label} (m {m}, n {n}, k {k})");
+        for ((name, _), s) in cases.iter().zip(&ms) {
+            let t = median(s);
+            println!(
+                "    {name:<34} {t:>9.2} ms  {:>6.1} GFLOP/s ({:>3.0} % of measured peak)  ×{:.3} of gemm crate f32",
+                gflop / (t / 1e3),
+                100.0 * gflop / (t / 1e3) / peak.fma_gflops,
+                t / base
+            );
+        }
+    }
+}
