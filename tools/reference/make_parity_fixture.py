@@ -263,8 +263,8 @@ def main(argv=None):
     ap.add_argument("--low-mem", action="store_true", help="build under bf16 default dtype (auto for --preset full)")
     ap.add_argument("--skip-reload-check", action="store_true", help="skip reload + rerun check")
     ap.add_argument("--inputs-only", action="store_true",
-                    help="write the checkpoint and the inputs (no reference run): enough for `vla bench`, "
-                    "and the bf16 model is never cast to f32 (peak memory about the bf16 checkpoint's)")
+                    help="write the checkpoint and the inputs (no reference run): enough for `vla bench`; with "
+                    "--dtype bf16 the model is never cast to f32 (about half the peak memory)")
     args = ap.parse_args(argv)
 
     if args.threads:
@@ -284,7 +284,9 @@ def main(argv=None):
         max_state_dim=args.max_state_dim,
         num_inference_steps=args.steps,
         tokenizer_max_length=args.tokens,
-        dtype="float32",
+        # With no reference run the bf16 weights need no f32 copy: lerobot's precision step
+        # then keeps the model in bf16 (about half the memory). The engine ignores this field.
+        dtype="bfloat16" if args.inputs_only and args.dtype == "bf16" else "float32",
     )
     print(f"[{time.time() - t0:6.1f}s] building PI05Policy {json.dumps(arch)}", flush=True)
     low_mem = args.low_mem or args.preset == "full"
