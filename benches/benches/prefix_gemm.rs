@@ -26,6 +26,7 @@ type Case<'a> = (&'static str, Box<dyn FnMut(&mut [f32]) + 'a>);
 fn main() {
     let shapes = [
         ("gemma2b q_proj (prefix 552 tok)", 552, 2048, 2048),
+        ("gemma2b k_proj (prefix)", 552, 256, 2048),
         ("gemma2b gate_proj (prefix)", 552, 16384, 2048),
         ("gemma2b down_proj (prefix)", 552, 2048, 16384),
         ("siglip fc1 (3 images)", 768, 4304, 1152),

@@ -33,10 +33,12 @@ const NR: usize = 16;
 /// K of one packed panel: a 16-row sliver of it (16 KiB) stays in L1 while the activation
 /// slivers stream past.
 const KC: usize = 256;
-/// Activation rows of a packed block (96 KiB at [`KC`]), which stays in L2.
-const MC: usize = 96;
-/// Weight rows of a packed panel (1 MiB at [`KC`]).
-const NC: usize = 1024;
+/// Activation rows of a packed block (144 KiB at [`KC`]), which stays in L2.
+const MC: usize = 144;
+/// Weight rows of a packed panel (4 MiB at [`KC`], in L3). With [`MC`] and [`KC`] these are
+/// BLIS's blocking for this tile on Zen; on a Zen 3 they measured at least as fast as
+/// (96, 256, 1024) and (72, 256, 4080) at every prefix shape (`--bench prefix_gemm`).
+const NC: usize = 4080;
 
 /// The weights of [`gemm_into`]: n × k, row-major.
 #[derive(Clone, Copy)]

@@ -117,11 +117,11 @@ fn f32_kernels_match_the_triple_loop() {
     }
 }
 
-/// Shapes that cross every block edge of our AVX2 packed GEMM (96 rows, 256 of K, 1024
+/// Shapes that cross every block edge of our AVX2 packed GEMM (144 rows, 256 of K, 4080
 /// weight rows, 6 × 16 tiles) with ragged ends, besides [`SHAPES`].
 #[cfg(target_arch = "x86_64")]
 const PACKED_AVX2_SHAPES: &[(usize, usize, usize)] =
-    &[(100, 1030, 300), (97, 17, 513), (6, 16, 8), (203, 40, 7)];
+    &[(150, 4100, 300), (97, 17, 513), (6, 16, 8), (290, 40, 7)];
 
 #[cfg(target_arch = "x86_64")]
 #[test]
