@@ -141,9 +141,12 @@ def _probe_section(tasks, strategies, cells, p):
              "Every chunk executed whole; err = ‖a − expert(s)‖ of each executed action at the state it "
              "ran in (Meta-World's scripted policy, actions clipped to [−1, 1]). Only full chunks (the "
              "episode did not end inside them). ρ: Spearman rank correlation over chunks.", "",
-             "| task | strategy | chunks | mean h | err before h | err from h on | "
+             "Error grows with the index whatever h is, so the same split with the horizons shuffled "
+             "across chunks (seed 0) is the control: h carries information about its own chunk only "
+             "where its gap (after − before) beats the shuffled one.", "",
+             "| task | strategy | chunks | mean h | err before h | err from h on | gap, h shuffled | "
              "ρ(h, err of actions p/2…p) | err by index 0, p/4, p/2, 3p/4, p−1 |",
-             "|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|"]
     for t in tasks:
         for s in strategies:
             c = cells.get(f"{t}|{s}")
@@ -154,13 +157,20 @@ def _probe_section(tasks, strategies, cells, p):
                 continue
             errs = np.array([pr["err"] for pr in full])
             hs = np.array([pr["h"] for pr in full])
-            before = np.concatenate([e[:h] for e, h in zip(errs, hs)])
-            after = np.concatenate([e[h:] for e, h in zip(errs, hs)])
+            def gap(hs):
+                before = np.concatenate([e[:h] for e, h in zip(errs, hs)])
+                after = np.concatenate([e[h:] for e, h in zip(errs, hs)])
+                return before, after
+
+            before, after = gap(hs)
+            sb, sa = gap(np.random.default_rng(0).permutation(hs))
+            shuffled = (sa.mean() - sb.mean()) if len(sa) else float("nan")
             late = errs[:, p // 2:].mean(axis=1)
             idx = [0, p // 4, p // 2, 3 * p // 4, p - 1]
             by_index = " / ".join(f"{errs[:, i].mean():.3f}" for i in idx)
             lines.append(f"| {t} | `{s}` | {len(full)} | {hs.mean():.2f} | {before.mean():.3f} | "
-                         f"{after.mean() if len(after) else float('nan'):.3f} | {spearman(hs, late):+.2f} | {by_index} |")
+                         f"{after.mean() if len(after) else float('nan'):.3f} | {shuffled:+.3f} | "
+                         f"{spearman(hs, late):+.2f} | {by_index} |")
     return lines
 
 
