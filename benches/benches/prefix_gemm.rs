@@ -4,6 +4,9 @@
 //! alternate between the four so that drift on a shared machine hits all of them.
 //!
 //!     cargo bench -p vla-benches --bench prefix_gemm      # VLA_BENCH_RUNS (default 5)
+//!
+//! `VLA_BENCH_SHAPES=expert` (or `all`) times the action expert's 50-row shapes instead (or
+//! too), beside the dot-product tiles the linear layers run there.
 
 use half::bf16;
 use vla_benches::{median, runs};
@@ -32,6 +35,16 @@ fn main() {
         ("siglip fc1 (3 images)", 768, 4304, 1152),
         ("siglip fc2 (3 images)", 768, 1152, 4304),
     ];
+    let expert = [
+        ("gemma300m gate_proj (50 actions)", 50, 4096, 1024),
+        ("gemma300m down_proj (50 actions)", 50, 1024, 4096),
+        ("gemma300m q_proj (50 actions)", 50, 2048, 1024),
+    ];
+    let shapes: Vec<_> = match std::env::var("VLA_BENCH_SHAPES").as_deref() {
+        Ok("expert") => expert.to_vec(),
+        Ok("all") => shapes.iter().chain(&expert).copied().collect(),
+        _ => shapes.to_vec(),
+    };
     let n_runs = runs(5);
     let peak = vla_benches::peak::measure();
     println!(
@@ -46,14 +59,27 @@ fn main() {
         let w = values(n * k, 2);
         let wb: Vec<bf16> = w.iter().map(|&v| bf16::from_f32(v)).collect();
         let mut y = vec![0.0f32; m * n];
+        let (x, w, wb) = (&x[..], &w[..], &wb[..]);
         let mut cases: Vec<Case> = vec![
             (
                 "gemm crate f32",
-                Box::new(|y| matmul::matmul_f32_packed(&x, &w, None, y, m, n, k)),
+                Box::new(|y| matmul::gemm_crate_f32_into(x, w, None, Output::from(y), m, n, k)),
             ),
             (
                 "gemm crate bf16 (widened blocks)",
-                Box::new(|y| matmul::bf16_packed_into(&x, &wb, None, Output::from(y), m, n, k)),
+                Box::new(|y| {
+                    let block = matmul::packed::WIDENED_BLOCK;
+                    matmul::packed::bf16_packed_in_blocks(
+                        x,
+                        wb,
+                        None,
+                        Output::from(y),
+                        m,
+                        n,
+                        k,
+                        block,
+                    )
+                }),
             ),
         ];
         #[cfg(target_arch = "x86_64")]
@@ -61,11 +87,24 @@ fn main() {
             use matmul::packed_avx2::{gemm_into, Weights};
             cases.push((
                 "ours f32",
-                Box::new(|y| gemm_into(&x, Weights::F32(&w), None, Output::from(y), m, n, k)),
+                Box::new(|y| gemm_into(x, Weights::F32(w), None, Output::from(y), m, n, k)),
             ));
             cases.push((
                 "ours bf16",
-                Box::new(|y| gemm_into(&x, Weights::Bf16(&wb), None, Output::from(y), m, n, k)),
+                Box::new(|y| gemm_into(x, Weights::Bf16(wb), None, Output::from(y), m, n, k)),
+            ));
+        }
+        if m < 64 {
+            // the action expert's rows: the dot-product tiles the linear layers run there
+            let f32_tiles = Backend::detect_f32();
+            let bf16_tiles = Backend::for_bf16_rows(m);
+            cases.push((
+                "dot tiles f32",
+                Box::new(move |y| matmul::matmul_f32_with(f32_tiles, x, w, None, y, m, n, k)),
+            ));
+            cases.push((
+                "dot tiles bf16",
+                Box::new(move |y| matmul::matmul_bf16_with(bf16_tiles, x, wb, None, y, m, n, k)),
             ));
         }
         let mut ms = vec![Vec::new(); cases.len()];

@@ -1,5 +1,6 @@
-//! The many-row products: on AVX2 CPUs our packed GEMM ([`super::packed_avx2`]), elsewhere the
-//! `gemm` crate's packed f32 kernels (the ones candle's matmul uses), called directly:
+//! The many-row products: the `gemm` crate's packed f32 kernels (the ones candle's matmul
+//! uses), called directly, and for bf16 weights on AVX2 CPUs our packed GEMM
+//! ([`super::packed_avx2`]):
 //! for many rows they beat the dot-product tiles (`cargo bench -p vla-benches --bench matmul`
 //! compares the two and candle's matmul in one run), and the CPU attention runs its strided
 //! products on them. bf16 weights on CPUs without AMX reach the crate's kernels widened, block
@@ -25,27 +26,28 @@ use super::packed_avx2::Weights;
 /// activations is a small part of the products.
 pub const WIDENED_BLOCK: (usize, usize) = (512, 1024);
 
-/// Whether the many-row products run on our AVX2 packed GEMM ([`super::packed_avx2`]) rather
-/// than the `gemm` crate: where AVX2 + FMA is this CPU's top f32 level (or `VLA_CPU` caps it
-/// there). Measured at the prefix's shapes on a Zen 3 (`cargo bench --bench prefix_gemm`), ours
-/// is about as fast as the crate in f32 and, having no separate widening pass, much faster in
-/// bf16; with AVX-512 the crate's 16-lane kernels stay.
-pub fn many_rows_on_our_avx2() -> bool {
+/// Whether many-row bf16 products run on our AVX2 packed GEMM ([`super::packed_avx2`]) rather
+/// than widened into the `gemm` crate: where AVX2 + FMA is this CPU's top f32 level (or
+/// `VLA_CPU` caps it there). f32 stays on the crate everywhere: at full size on a Zen 3 the
+/// crate's f32 chunk was a little faster than ours, and bf16 on ours no slower than it, where
+/// widening into the crate had made bf16 slower than f32 (README, "Speed").
+pub fn bf16_rows_on_our_avx2() -> bool {
     cfg!(target_arch = "x86_64") && Backend::detect_f32() == Backend::Avx2
 }
 
 /// The kernel the linear layers run for many rows (the prefix, the vision tower) on this CPU,
-/// for reports: AMX tiles for bf16 where the CPU has them, else [`f32_packed_into`] /
+/// for reports: AMX tiles for bf16 where the CPU has them, else [`f32_packed_into`]'s /
 /// [`bf16_packed_into`]'s.
 pub fn many_rows_kernel_name(bf16_weights: bool) -> &'static str {
-    if bf16_weights && Backend::detect_bf16() == Backend::Amx {
-        return "amx-bf16-tdpbf16ps";
-    }
-    match (many_rows_on_our_avx2(), bf16_weights) {
-        (true, false) => "packed-avx2-fma",
-        (true, true) => "packed-avx2-fma-bf16-widened-in-packing",
-        (false, false) => "gemm-crate-packed-f32",
-        (false, true) => "gemm-crate-packed-f32-bf16-widened-blocks",
+    match (
+        bf16_weights,
+        Backend::detect_bf16(),
+        bf16_rows_on_our_avx2(),
+    ) {
+        (false, _, _) => "gemm-crate-packed-f32",
+        (true, Backend::Amx, _) => "amx-bf16-tdpbf16ps",
+        (true, _, true) => "packed-avx2-fma-bf16-widened-in-packing",
+        (true, _, false) => "gemm-crate-packed-f32-bf16-widened-blocks",
     }
 }
 
@@ -72,14 +74,10 @@ pub fn f32_packed_into(
     n: usize,
     k: usize,
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if many_rows_on_our_avx2() {
-        return super::packed_avx2::gemm_into(x, Weights::F32(w), bias, y, m, n, k);
-    }
     gemm_crate_f32_into(x, w, bias, y, m, n, k)
 }
 
-/// [`f32_packed_into`] on the `gemm` crate, whatever the CPU (benches compare the two).
+/// [`f32_packed_into`]: the `gemm` crate (the name says so where benches compare it with ours).
 pub fn gemm_crate_f32_into(
     x: &[f32],
     w: &[f32],
@@ -129,7 +127,7 @@ pub fn bf16_packed_into(
     k: usize,
 ) {
     #[cfg(target_arch = "x86_64")]
-    if many_rows_on_our_avx2() {
+    if bf16_rows_on_our_avx2() {
         let xr: Vec<f32> = to_bf16(x).into_iter().map(widen).collect();
         return super::packed_avx2::gemm_into(&xr, Weights::Bf16(w), bias, y, m, n, k);
     }

@@ -1,5 +1,5 @@
-//! Our packed GEMM for AVX2 + FMA, for many rows (the prefix, the vision tower) on x86-64
-//! CPUs without AVX-512: BLIS's loop nest around a 6 × 16 register tile,
+//! Our packed GEMM for AVX2 + FMA, for many rows of bf16 weights (the prefix, the vision
+//! tower) on x86-64 CPUs without AVX-512: BLIS's loop nest around a 6 × 16 register tile,
 //! `y (m × n) = x (m × k) · wᵀ` with `w` (n × k, the checkpoint's layout) f32 or bf16.
 //!
 //! Why not only the `gemm` crate ([`super::packed`]): a packed GEMM copies every weight panel
@@ -36,13 +36,14 @@ const KC: usize = 256;
 /// Activation rows of a packed block (144 KiB at [`KC`]), which stays in L2.
 const MC: usize = 144;
 /// Weight rows of a packed panel (4 MiB at [`KC`], in L3). With [`MC`] and [`KC`] these are
-/// BLIS's blocking for this tile on Zen; on a Zen 3 they measured at least as fast as
-/// (96, 256, 1024) and (72, 256, 4080) at every prefix shape (`--bench prefix_gemm`).
+/// BLIS's blocking for this tile on Zen.
 const NC: usize = 4080;
 
 /// The weights of [`gemm_into`]: n × k, row-major.
 #[derive(Clone, Copy)]
 pub enum Weights<'a> {
+    /// The linear layers' f32 products stay on the `gemm` crate (see
+    /// [`super::packed::bf16_rows_on_our_avx2`]); benches compare the two with this.
     F32(&'a [f32]),
     /// Widened to f32 exactly (a bf16 is an f32's upper half) as the panels are packed.
     Bf16(&'a [bf16]),
