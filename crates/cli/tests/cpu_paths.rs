@@ -177,9 +177,8 @@ fn bench_names_the_capped_kernel() {
     }
 }
 
-/// `--precision bf16` on the scalar kernel and on AVX2 (both measured slower than f32) warns
-/// once, in one line; `--precision auto` runs f32 there and bf16 where a bf16 kernel keeps up
-/// (AVX-512F and above).
+/// `--precision bf16` on the scalar kernel (measured slower than f32) warns once, in one line;
+/// `--precision auto` runs f32 there and bf16 where a bf16 kernel keeps up (AVX2 and above).
 #[test]
 fn bf16_on_the_scalar_kernel_warns_and_auto_picks_per_level() {
     let precision = |level: &str, asked: &str| -> String {
@@ -198,14 +197,9 @@ fn bf16_on_the_scalar_kernel_warns_and_auto_picks_per_level() {
     assert_eq!(precision("scalar", "auto"), "f32");
     if cfg!(target_arch = "x86_64") && cpu_has(&["avx2", "fma"]) {
         let (json, stderr) = bench("avx2", "bf16");
-        assert_eq!(json["precision"], "bf16", "bf16 asked for is still run");
-        let warnings: Vec<&str> = stderr
-            .lines()
-            .filter(|l| l.starts_with("warning:"))
-            .collect();
-        assert_eq!(warnings.len(), 1, "{stderr}");
-        assert!(warnings[0].contains("AVX2"), "{stderr}");
-        assert_eq!(precision("avx2", "auto"), "f32");
+        assert_eq!(json["precision"], "bf16");
+        assert!(!stderr.contains("warning:"), "{stderr}");
+        assert_eq!(precision("avx2", "auto"), "bf16");
     }
     if cfg!(target_arch = "x86_64") && cpu_has(&["avx512f"]) {
         let (_, stderr) = bench("avx512", "bf16");

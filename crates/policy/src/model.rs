@@ -48,22 +48,22 @@ impl Precision {
 
     /// Whether this precision's kernels are at least as fast as f32's at `level`. bf16 is,
     /// measured, on AMX tiles, AVX512-BF16 and the AVX-512F FMAs on widened bf16 values
-    /// (docs/speed-notes.md). It is not on AVX2: a whole full-size π0.5 chunk on a quiet Zen 3
-    /// took 3–4 % longer in bf16 than in f32 (README, "Speed"), its halved weight traffic not
-    /// paying for the widening. Nor on the scalar kernel, which converts every value in its
-    /// inner loop; and NEON, never run, stays with f32.
+    /// (docs/speed-notes.md), and on AVX2 since its many-row products widen bf16 while packing
+    /// (a whole full-size π0.5 chunk on a Zen 3, README "Speed"; widening in a separate pass
+    /// had made it 3–4 % slower than f32). Not on the scalar kernel, which converts every
+    /// value in its inner loop; and NEON, never run, stays with f32.
     pub fn keeps_up_with_f32(self, level: CpuLevel) -> bool {
         match self {
             Precision::F32 => true,
             Precision::Bf16 => matches!(
                 level,
-                CpuLevel::Avx512 | CpuLevel::Avx512Bf16 | CpuLevel::Amx
+                CpuLevel::Avx2 | CpuLevel::Avx512 | CpuLevel::Avx512Bf16 | CpuLevel::Amx
             ),
         }
     }
 
     /// A one-line warning when this precision is known to run slower than f32 at `level`
-    /// (bf16 on the scalar kernel, and on AVX2), for the command line to print once.
+    /// (bf16 on the scalar kernel), for the command line to print once.
     pub fn slowdown_warning(self, level: CpuLevel) -> Option<String> {
         if self != Precision::Bf16 {
             return None;
@@ -72,12 +72,6 @@ impl Precision {
             CpuLevel::Scalar => Some(
                 "bf16 runs the scalar kernel here (no vector kernel on this CPU, or VLA_CPU caps \
                  them), slower than f32: --precision f32 or auto is faster"
-                    .to_string(),
-            ),
-            CpuLevel::Avx2 => Some(
-                "bf16 weights are widened to f32 on this AVX2 CPU: half the memory, but a few \
-                 percent slower than f32 (measured on full-size π0.5): --precision f32 or auto \
-                 is faster"
                     .to_string(),
             ),
             _ => None,
