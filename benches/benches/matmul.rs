@@ -12,21 +12,9 @@
 
 use candle_core::{DType, Device, Tensor};
 use half::bf16;
-use vla_benches::{report, runs, time_ms};
+use vla_benches::{report, runs, time_ms, values};
 use vla_kernels::matmul;
 use vla_kernels::Backend;
-
-fn values(len: usize, seed: u32) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(2_654_435_761) | 1;
-    (0..len)
-        .map(|_| {
-            s ^= s << 13;
-            s ^= s >> 17;
-            s ^= s << 5;
-            (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-        })
-        .collect()
-}
 
 fn main() {
     let which = std::env::var("VLA_BENCH_SHAPES").unwrap_or_else(|_| "all".into());

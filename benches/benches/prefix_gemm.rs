@@ -9,20 +9,8 @@
 //! too), beside the dot-product tiles the linear layers run there.
 
 use half::bf16;
-use vla_benches::{median, runs};
+use vla_benches::{median, runs, values};
 use vla_kernels::{matmul, Backend, Output};
-
-fn values(len: usize, seed: u32) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(2_654_435_761) | 1;
-    (0..len)
-        .map(|_| {
-            s ^= s << 13;
-            s ^= s >> 17;
-            s ^= s << 5;
-            (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-        })
-        .collect()
-}
 
 type Case<'a> = (&'static str, Box<dyn FnMut(&mut [f32]) + 'a>);
 

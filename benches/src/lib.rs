@@ -7,6 +7,19 @@ pub mod peak;
 
 use std::time::Instant;
 
+/// Deterministic pseudo-random values in [-0.5, 0.5) (xorshift), the benches' inputs.
+pub fn values(len: usize, seed: u32) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(2_654_435_761) | 1;
+    (0..len)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        })
+        .collect()
+}
+
 /// Milliseconds of each of `runs` calls of `f`, after `warmup` discarded ones.
 pub fn time_ms(warmup: usize, runs: usize, mut f: impl FnMut()) -> Vec<f64> {
     for _ in 0..warmup {

@@ -4,7 +4,7 @@ tokens -> model -> unnormalised actions) must give what lerobot's PI05Pytorch.sa
 gives on the same inputs and noise, unnormalised by the saved postprocessor; also prints how
 far both are from the expert's chunk (a trained policy should be close).
 
-  python tools/eval/check_checkpoint.py --model weights/mw-push-v3 --data /work/data/push-v3.npz
+  python tools/eval/check_checkpoint.py --model weights/mw-push-v3-s4 --data /work/data/push-v3.npz
 """
 from __future__ import annotations
 

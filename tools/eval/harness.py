@@ -30,7 +30,7 @@ Two protocols beyond the default (instant inference):
 A strategy may carry an attention intervention for its server, `STRATEGY@INTERVENTION`
 (`autohorizon@mask-lang`, `static:8@var-l:0.5`: `vla serve --intervention`).
 
-  python tools/eval/harness.py --model weights/mw-push-v3 --tasks push-v3 --episodes 50 --out results/
+  python tools/eval/harness.py --model weights/mw-push-v3-s4 --tasks push-v3 --episodes 50 --out results/
 """
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 harness sends it (rendered at 64², resized with openpi-client's resize_with_pad to the
 checkpoint's 56²), with the policy state and prompt beside it.
 
-  python tools/eval/make_example_frame.py --model weights/mw-push-v3-s3
+  python tools/eval/make_example_frame.py --model weights/mw-push-v3-s4
 writes MODEL/example.png and MODEL/example.json ({"prompt", "state", "seed"}).
 """
 import argparse

@@ -17,7 +17,8 @@ by openpi-client's resize_with_pad at collection time (tools/eval/collect.py); a
 normalised by the saved normaliser, so what the model predicts is unnormalised by the saved
 postprocessor (in `vla serve` by the engine).
 
-  OMP_NUM_THREADS=1 nice -n 15 python tools/eval/train.py --data /work/data/push-v3.npz --out weights/mw-push-v3
+  OMP_NUM_THREADS=1 nice -n 15 python tools/eval/train.py --data /work/data/push-v3.npz --out /tmp/mw-push-v3
+  (tools/eval/make_weights.sh has the commands that made the committed checkpoints)
 """
 from __future__ import annotations
 

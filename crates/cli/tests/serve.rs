@@ -546,16 +546,11 @@ fn intervention_is_served_like_vla_infer() {
     }
 
     let fixture = repo().join("tests/fixtures/groot_tiny");
-    let mut child = spawn_serve(
+    let stderr = refused_at_start(
         &fixture.join("lerobot"),
         &fixture.join("eagle"),
         &["--intervention", "mask-lang"],
     );
-    let status = exit_within(&mut child, Duration::from_secs(60))
-        .expect("vla serve --intervention on GR00T started serving");
-    let mut stderr = String::new();
-    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
-    assert!(!status.success());
     assert!(
         stderr.contains("--intervention")
             && stderr.contains("GR00T")
@@ -565,18 +560,27 @@ fn intervention_is_served_like_vla_infer() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
+/// The stderr of a `vla serve` that must exit with a failure instead of serving.
+fn refused_at_start(model: &Path, tokenizer: &Path, extra: &[&str]) -> String {
+    let mut child = spawn_serve(model, tokenizer, extra);
+    let status = exit_within(&mut child, Duration::from_secs(60))
+        .unwrap_or_else(|| panic!("vla serve {extra:?} started serving"));
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(
+        !status.success(),
+        "vla serve {extra:?} exited with {status}"
+    );
+    stderr
+}
+
 #[test]
 fn max_pending_requests_of_zero_is_refused_at_start() {
-    let mut child = spawn_serve(
+    let stderr = refused_at_start(
         &checkpoint(),
         &tokenizer(),
         &["--max-pending-requests", "0"],
     );
-    let status = exit_within(&mut child, Duration::from_secs(60))
-        .expect("vla serve --max-pending-requests 0 started serving");
-    let mut stderr = String::new();
-    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
-    assert!(!status.success());
     assert!(
         stderr.contains("max_pending_requests is 0") && !stderr.contains("loaded in"),
         "{stderr}"
