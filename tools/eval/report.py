@@ -193,6 +193,12 @@ def _plots(out, tasks, statics, cells, dists, p):
         if a and "summary" in a:
             ax.scatter([a["summary"]["horizon_mean"]], [100 * a["summary"]["success_rate"]], marker="*", s=160,
                        color=line[0].get_color(), edgecolor="k", zorder=5, label=f"{t} AutoHorizon (at mean e)")
+        # AutoHorizon and the baselines as horizontal lines, as in the paper's Fig. 1
+        adaptive = [k.split("|", 1)[1] for k in cells if k.startswith(f"{t}|") and _static_e(k.split("|", 1)[1]) is None]
+        for j, s in enumerate(sorted(adaptive)):
+            if "summary" in cells[f"{t}|{s}"]:
+                ax.axhline(100 * cells[f"{t}|{s}"]["summary"]["success_rate"], color=f"C{(j + 1) % 10}",
+                           linestyle="--" if s == "autohorizon" else ":", linewidth=1.2, label=f"{t} {s}")
     ax.set_xscale("log", base=2)
     ax.set_xticks([e for e, _ in statics])
     ax.set_xticklabels([str(e) for e, _ in statics])
@@ -229,7 +235,11 @@ def combine(dirs: list[Path]) -> str:
     strategies = []
     for r in runs:
         strategies += [s for s in r["meta"]["strategies"] if s not in strategies]
-    head = [f"{t} (`{Path(r['meta']['model']).name}`)" for r, t in columns]
+    def label(r, t):
+        latency = r["meta"].get("latency_ticks", 0)
+        return f"{t} (`{Path(r['meta']['model']).name}`" + (f", latency {latency}" if latency else "") + ")"
+
+    head = [label(r, t) for r, t in columns]
     lines = ["| strategy | " + " | ".join(head) + " |", "|---|" + "---|" * len(columns)]
     for s in strategies:
         row = []
