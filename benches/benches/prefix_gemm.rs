@@ -51,7 +51,7 @@ fn main() {
         let mut cases: Vec<Case> = vec![
             (
                 "gemm crate f32",
-                Box::new(|y| matmul::gemm_crate_f32_into(x, w, None, Output::from(y), m, n, k)),
+                Box::new(|y| matmul::f32_packed_into(x, w, None, Output::from(y), m, n, k)),
             ),
             (
                 "gemm crate bf16 (widened blocks)",

@@ -64,21 +64,9 @@ pub fn matmul_f32_packed(
     f32_packed_into(x, w, bias, Output::from(y), m, n, k)
 }
 
-/// [`matmul_f32_packed`] into an output that may start uninitialised.
+/// [`matmul_f32_packed`] into an output that may start uninitialised: the `gemm` crate on
+/// every CPU.
 pub fn f32_packed_into(
-    x: &[f32],
-    w: &[f32],
-    bias: Option<&[f32]>,
-    y: Output,
-    m: usize,
-    n: usize,
-    k: usize,
-) {
-    gemm_crate_f32_into(x, w, bias, y, m, n, k)
-}
-
-/// [`f32_packed_into`]: the `gemm` crate (the name says so where benches compare it with ours).
-pub fn gemm_crate_f32_into(
     x: &[f32],
     w: &[f32],
     bias: Option<&[f32]>,
