@@ -192,6 +192,14 @@ fn bf16_kernels_match_the_triple_loop_on_rounded_inputs() {
                 "{backend:?} bf16 ({m}, {n}, {k}): scaled error {err}"
             );
         }
+        // The linear layers' many-row entry point (on AVX2 our packed GEMM, which rounds x).
+        let mut y = vec![f32::NAN; m * n];
+        bf16_packed_into(&x, &w, None, Output::from(&mut y[..]), m, n, k);
+        let err = max_err(&y, &want, k);
+        assert!(
+            err < 1e-6,
+            "bf16_packed_into ({m}, {n}, {k}): scaled error {err}"
+        );
         // Widened onto the packed kernels: in one block, and in blocks of weight rows × K
         // that leave ragged ends.
         for block in [(n, k), (1, k), (7, 5), (3, 64)] {
