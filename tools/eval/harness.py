@@ -11,9 +11,8 @@ executes the reply's first
 `execution_horizon` actions, and stops at `info["success"]` or --max-steps.
 
 Recorded per episode: success, steps, chunks requested, horizons chosen, client round-trip
-and server inference time (ms), the hand-to-object distance at each request (free motion vs contact), and joint-velocity
-smoothness of the Sawyer's 7 arm joints
-(velocity v_t = Δq/dt per env step; `vel_mean` = mean ‖v_t‖, `jerk_mean` = mean ‖v_t − v_{t−1}‖/dt,
+and server inference time (ms), the hand-to-object distance at each request (free motion vs
+contact), and joint-velocity smoothness of the Sawyer's 7 arm joints (velocity v_t = Δq/dt per env step; `vel_mean` = mean ‖v_t‖, `jerk_mean` = mean ‖v_t − v_{t−1}‖/dt,
 lower is smoother).
 
 Two protocols beyond the default (instant inference):
