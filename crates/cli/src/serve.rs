@@ -5,8 +5,8 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use vla_robot::{
-    model_name, Device, Intervention, Model, OpenpiPolicy, Precision, RobotPolicy, ServeConfig,
-    Server, ShutdownHandle, Strategy,
+    model_name, Device, Intervention, OpenpiPolicy, Precision, RobotPolicy, ServeConfig, Server,
+    ShutdownHandle, Strategy,
 };
 use vla_server::{DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_MAX_PENDING_REQUESTS};
 
@@ -67,13 +67,11 @@ pub fn run(args: ServeArgs) -> Result<()> {
         eprintln!("warning: {warning}");
     }
     policy.set_seed(args.seed);
-    if args.intervention.is_some() && matches!(policy.model(), Model::Groot(_)) {
-        anyhow::bail!(
-            "--intervention: mask-lang and var-l edit π0.5's language keys; {} is GR00T, whose \
-             action self-attention has none: drop --intervention",
-            dir.display()
-        );
-    }
+    // Refused at start, before any client connects, rather than on every request.
+    policy
+        .model()
+        .check_intervention(args.intervention.as_ref())
+        .with_context(|| format!("{}: --intervention", dir.display()))?;
     policy.intervention = args.intervention;
     let engine = OpenpiPolicy::new(
         policy,

@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 use candle_core::{Device, Tensor};
 use vla_groot::{Groot, GrootInputs, GrootRawInputs};
 use vla_policy::{
-    AttentionCapture, Pi05, PolicyError, Precision, PrefixCache, PrefixInputs, RawInputs,
-    SampleOptions,
+    AttentionCapture, Intervention, Pi05, PolicyError, Precision, PrefixCache, PrefixInputs,
+    RawInputs, SampleOptions,
 };
 
 type Result<T> = std::result::Result<T, PolicyError>;
@@ -220,6 +220,19 @@ impl Model {
         }
     }
 
+    /// Refuses an attention intervention this network has no keys for: mask-lang and var-l
+    /// edit π0.5's language keys, which GR00T's action self-attention does not have.
+    pub fn check_intervention(&self, intervention: Option<&Intervention>) -> Result<()> {
+        match (self, intervention) {
+            (Model::Groot(_), Some(_)) => Err(PolicyError::Input(
+                "attention interventions (mask-lang, var-l) edit π0.5's language keys; \
+                 GR00T's action self-attention has none: drop --intervention"
+                    .into(),
+            )),
+            _ => Ok(()),
+        }
+    }
+
     /// Chunks from `noise` (B, chunk, action width), one per row, from one encoding.
     pub fn sample(
         &self,
@@ -238,13 +251,7 @@ impl Model {
                 })
             }
             (Model::Groot(m), Encoded::Groot(inputs, features)) => {
-                if options.intervention.is_some() {
-                    return Err(PolicyError::Input(
-                        "attention interventions (mask-lang, var-l) edit π0.5's language keys; \
-                         GR00T's action self-attention has none: drop --intervention"
-                            .into(),
-                    ));
-                }
+                self.check_intervention(options.intervention.as_ref())?;
                 let steps = m.config().action_head_cfg.num_inference_timesteps;
                 if options.num_steps.is_some_and(|n| n != steps) {
                     return Err(PolicyError::Input(format!(
