@@ -11,8 +11,7 @@
 //! is then also given as a percentage of the measured peak, in the same process.
 
 use candle_core::{DType, Device, Tensor};
-use half::bf16;
-use vla_benches::{report, runs, time_ms, values};
+use vla_benches::{gemm_operands, report, runs, time_ms};
 use vla_kernels::matmul;
 use vla_kernels::Backend;
 
@@ -54,9 +53,7 @@ fn main() {
         peak.theoretical_gflops()
     );
     for (label, m, n, k) in shapes {
-        let x = values(m * k, 1);
-        let w = values(n * k, 2);
-        let wb: Vec<bf16> = w.iter().map(|&v| bf16::from_f32(v)).collect();
+        let (x, w, wb) = gemm_operands(m, n, k);
         let mut y = vec![0.0f32; m * n];
         let gflop = 2.0 * (m * n * k) as f64 / 1e9;
         let rate = |s: &[f64]| {

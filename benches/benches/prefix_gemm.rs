@@ -8,8 +8,7 @@
 //! `VLA_BENCH_SHAPES=expert` (or `all`) times the action expert's 50-row shapes instead (or
 //! too), beside the dot-product tiles the linear layers run there.
 
-use half::bf16;
-use vla_benches::{median, runs, values};
+use vla_benches::{gemm_operands, median, runs};
 use vla_kernels::{matmul, Backend, Output};
 
 type Case<'a> = (&'static str, Box<dyn FnMut(&mut [f32]) + 'a>);
@@ -43,9 +42,7 @@ fn main() {
         peak.theoretical_gflops()
     );
     for (label, m, n, k) in shapes {
-        let x = values(m * k, 1);
-        let w = values(n * k, 2);
-        let wb: Vec<bf16> = w.iter().map(|&v| bf16::from_f32(v)).collect();
+        let (x, w, wb) = gemm_operands(m, n, k);
         let mut y = vec![0.0f32; m * n];
         let (x, w, wb) = (&x[..], &w[..], &wb[..]);
         let mut cases: Vec<Case> = vec![

@@ -20,6 +20,13 @@ pub fn values(len: usize, seed: u32) -> Vec<f32> {
         .collect()
 }
 
+/// The GEMM benches' operands for `y (m × n) = x (m × k) · wᵀ`: x, w, w rounded to bf16.
+pub fn gemm_operands(m: usize, n: usize, k: usize) -> (Vec<f32>, Vec<f32>, Vec<half::bf16>) {
+    let (x, w) = (values(m * k, 1), values(n * k, 2));
+    let wb = w.iter().map(|&v| half::bf16::from_f32(v)).collect();
+    (x, w, wb)
+}
+
 /// Milliseconds of each of `runs` calls of `f`, after `warmup` discarded ones.
 pub fn time_ms(warmup: usize, runs: usize, mut f: impl FnMut()) -> Vec<f64> {
     for _ in 0..warmup {

@@ -116,8 +116,7 @@ pub fn bf16_packed_into(
 ) {
     #[cfg(target_arch = "x86_64")]
     if bf16_rows_on_our_avx2() {
-        let xr: Vec<f32> = to_bf16(x).into_iter().map(widen).collect();
-        return super::packed_avx2::gemm_into(&xr, Weights::Bf16(w), bias, y, m, n, k);
+        return super::packed_avx2::gemm_into(&rounded(x), Weights::Bf16(w), bias, y, m, n, k);
     }
     let (rows, depth) = WIDENED_BLOCK;
     bf16_packed_in_blocks(x, w, bias, y, m, n, k, (rows, depth))
@@ -143,7 +142,7 @@ pub fn bf16_packed_in_blocks(
     if k == 0 {
         y.zero();
     } else {
-        let xr: Vec<f32> = to_bf16(x).into_iter().map(widen).collect();
+        let xr = rounded(x);
         let (rows, depth) = (rows.clamp(1, n), depth.clamp(1, k));
         // Every block is written before it is read: no zero-filling.
         let mut widened: Vec<f32> = Vec::with_capacity(rows * depth);
@@ -181,6 +180,11 @@ pub fn bf16_packed_in_blocks(
     }
     // SAFETY: gemm wrote every column block of y (or it was zeroed).
     add_bias(unsafe { y.written() }, bias, n);
+}
+
+/// The activations rounded to bf16 (the bf16 contract) and held as f32 for the f32 kernels.
+fn rounded(x: &[f32]) -> Vec<f32> {
+    to_bf16(x).into_iter().map(widen).collect()
 }
 
 /// A bf16 value as f32: its 16 bits are the f32's upper half (exact; NaNs stay NaNs). The
