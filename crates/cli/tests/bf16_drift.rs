@@ -8,7 +8,6 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use common::{json_actions, max_diff};
 
@@ -24,7 +23,7 @@ fn fixture() -> PathBuf {
 
 /// The actions of `vla infer ARGS --json`, with `env` set.
 fn run_actions(args: &[&str], env: &[(&str, &str)]) -> Vec<f32> {
-    let out = Command::new(env!("CARGO_BIN_EXE_vla"))
+    let out = common::vla_command()
         .args(args)
         .arg("--json")
         .envs(env.iter().copied())

@@ -5,11 +5,14 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use common::{json_actions, max_diff};
 
-const LEVELS: [&str; 5] = ["scalar", "avx2", "avx512", "avx512bf16", "amx"];
+/// Each architecture's own levels (the other's cap to scalar, see `VLA_CPU`).
+#[cfg(not(target_arch = "aarch64"))]
+const LEVELS: &[&str] = &["scalar", "avx2", "avx512", "avx512bf16", "amx"];
+#[cfg(target_arch = "aarch64")]
+const LEVELS: &[&str] = &["scalar", "neon"];
 /// The parity tests' tolerance on actions.
 const PARITY: f32 = 1e-4;
 /// As in bf16_drift.rs: room for another summation order, not for a broken kernel.
@@ -20,7 +23,7 @@ fn repo() -> PathBuf {
 }
 
 fn vla(args: &[&str], level: &str) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_vla"))
+    common::vla_command()
         .args(args)
         .env("VLA_CPU", level)
         .env_remove("VLA_NO_AMX")
@@ -54,7 +57,7 @@ fn every_kernel_level_computes_the_reference() {
     let model = fixture.join("checkpoint");
     let inputs = fixture.join("reference.safetensors");
     let want = reference_actions(&fixture);
-    for level in LEVELS {
+    for &level in LEVELS {
         let run = |precision: &str| -> Vec<f32> {
             let args = [
                 "infer",
@@ -168,6 +171,17 @@ fn bench_names_the_capped_kernel() {
             );
         }
     }
+    if cfg!(target_arch = "aarch64") {
+        assert_eq!(kernel("neon", "f32"), "neon-fma");
+        assert_eq!(kernel("neon", "bf16"), "neon-fma-bf16-widened");
+        // Every level above neon is neon here.
+        assert_eq!(kernel("avx2", "f32"), "neon-fma");
+        assert_eq!(many_rows("neon", "f32"), "gemm-crate-packed-f32");
+        assert_eq!(
+            many_rows("neon", "bf16"),
+            "gemm-crate-packed-f32-bf16-widened-blocks"
+        );
+    }
     if cpu_has(&["avx512f", "avx512bw", "avx512vl", "avx512dq"]) {
         assert_eq!(kernel("avx512", "f32"), "avx512f-fma");
         assert_eq!(kernel("avx512", "bf16"), "avx512f-fma-bf16-widened");
@@ -200,6 +214,14 @@ fn bf16_on_the_scalar_kernel_warns_and_auto_picks_per_level() {
         assert_eq!(json["precision"], "bf16");
         assert!(!stderr.contains("warning:"), "{stderr}");
         assert_eq!(precision("avx2", "auto"), "bf16");
+    }
+    if cfg!(target_arch = "aarch64") {
+        // NEON's bf16 against its f32 is unmeasured at full size: auto keeps f32, and an
+        // explicit bf16 is taken without a warning.
+        let (json, stderr) = bench("neon", "bf16");
+        assert_eq!(json["precision"], "bf16");
+        assert!(!stderr.contains("warning:"), "{stderr}");
+        assert_eq!(precision("neon", "auto"), "f32");
     }
     if cfg!(target_arch = "x86_64") && cpu_has(&["avx512f"]) {
         let (_, stderr) = bench("avx512", "bf16");

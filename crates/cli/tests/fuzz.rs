@@ -8,7 +8,6 @@ mod common;
 mod harness;
 
 use std::path::Path;
-use std::process::Command;
 
 use harness::{cases, corpus, mutate, mutate_safetensors, run_cases, Outcome, Rng};
 use safetensors::tensor::TensorView;
@@ -68,7 +67,7 @@ fn dump_seeds() -> Vec<Vec<u8>> {
 
 /// Runs `vla horizon --attention <file>` and checks how it ended.
 fn horizon(path: &Path) -> Outcome {
-    let out = Command::new(env!("CARGO_BIN_EXE_vla"))
+    let out = common::vla_command()
         .args(["horizon", "--attention"])
         .arg(path)
         .output()

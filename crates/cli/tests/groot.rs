@@ -6,19 +6,17 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use common::{json_actions, max_diff};
 use safetensors::SafeTensors;
-
-const BIN: &str = env!("CARGO_BIN_EXE_vla");
 
 fn fixture() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/groot_tiny")
 }
 
 fn vla(args: &[&str], paths: &[(&str, &Path)]) -> Output {
-    let mut command = Command::new(BIN);
+    let mut command = common::vla_command();
     command.args(args);
     for (flag, path) in paths {
         command.arg(flag).arg(path);

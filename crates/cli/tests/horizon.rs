@@ -4,7 +4,6 @@
 mod common;
 
 use std::path::Path;
-use std::process::Command;
 
 /// The TIED matrix of alg_hand.rs (p = 5): N_f = 3, N_b = 1, N = 3 at q = 0.9; at q = 0.4
 /// R∩P is empty forward, N_b = 3 and N = p = 5.
@@ -22,10 +21,7 @@ fn write_npy(path: &Path, descr: &str, shape: &[usize], body: Vec<u8>) {
 }
 
 fn vla(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_vla"))
-        .args(args)
-        .output()
-        .unwrap();
+    let out = common::vla_command().args(args).output().unwrap();
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stdout).into_owned(),

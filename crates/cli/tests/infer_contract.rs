@@ -3,8 +3,9 @@
 //! prints `actions` (chunk × max_action_dim) and `horizon`, and OUT holds `attention`
 //! (captured steps, layers, heads, chunk, keys) — checked against lerobot's outputs.
 
+mod common;
+
 use std::path::PathBuf;
-use std::process::Command;
 
 use safetensors::SafeTensors;
 
@@ -31,7 +32,7 @@ fn raw_inputs_contract_matches_the_reference() {
     let dir = fixture("tiny_bf16_3cam");
     let out = tempfile::tempdir().unwrap();
     let dump = out.path().join("attention.safetensors");
-    let output = Command::new(env!("CARGO_BIN_EXE_vla"))
+    let output = common::vla_command()
         .args(["infer", "--model"])
         .arg(dir.join("checkpoint"))
         .arg("--inputs")

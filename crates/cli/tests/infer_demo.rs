@@ -6,7 +6,6 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use common::{json_actions, npy_f32};
 
@@ -20,7 +19,7 @@ fn example() -> String {
 
 /// Runs `vla ARGS` with `env` set (and no hub credentials or cache inherited).
 fn vla_env(args: &[&str], env: &[(&str, &str)]) -> (Option<i32>, String, String) {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_vla"));
+    let mut cmd = common::vla_command();
     cmd.args(args)
         .env_remove("HF_TOKEN")
         .env_remove("HF_HUB_CACHE")

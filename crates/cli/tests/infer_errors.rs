@@ -4,7 +4,6 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use common::npy_f32;
 
@@ -13,7 +12,7 @@ fn demo() -> PathBuf {
 }
 
 fn vla(args: &[&str]) -> (Option<i32>, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_vla"))
+    let out = common::vla_command()
         .args(args)
         .env_remove("RUST_BACKTRACE")
         .env("HF_HUB_OFFLINE", "1")

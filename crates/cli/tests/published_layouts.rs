@@ -11,7 +11,6 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use common::{json_actions, max_diff, npy_f32};
 
@@ -58,7 +57,7 @@ fn infer(
     std::fs::write(&noise_file, npy_f32(&shape[1..], &noise)).unwrap();
     let (_, state) = reference(&dir, "state");
     let state = csv(&state);
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_vla"));
+    let mut cmd = common::vla_command();
     cmd.arg("infer")
         .arg("--model")
         .arg(model)
@@ -224,7 +223,7 @@ fn a_gated_tokenizer_repository_says_how_to_get_access() {
     });
     let dir = fixture("pi05_base_layout");
     let cache = tempfile::tempdir().unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_vla"))
+    let out = common::vla_command()
         .arg("infer")
         .arg("--model")
         .arg(dir.join("checkpoint"))

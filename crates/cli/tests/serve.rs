@@ -21,7 +21,6 @@ const STATE: [f32; 8] = [0.1, -0.2, 0.3, -0.4, 0.5, -0.6, 0.7, 0.05];
 /// checkpoint's vocabulary of 512, although the test tokenizer has 576 entries: "the cup"
 /// would give `▁cup,` = 515, which the model refuses (tested below).
 const PROMPT: &str = "pick up the bowl";
-const BIN: &str = env!("CARGO_BIN_EXE_vla");
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -96,7 +95,7 @@ impl ServerGuard {
 
 /// `vla serve` of `model` on an ephemeral loopback port, stderr piped.
 fn spawn_serve(model: &Path, tokenizer: &Path, extra: &[&str]) -> Child {
-    Command::new(BIN)
+    common::vla_command()
         .arg("serve")
         .arg("--model")
         .arg(model)
@@ -190,7 +189,7 @@ fn vla_infer_with(
     extra: &[&str],
 ) -> (Vec<Vec<f64>>, u64) {
     let state: Vec<String> = state.iter().map(|v| v.to_string()).collect();
-    let mut command = Command::new(BIN);
+    let mut command = common::vla_command();
     command
         .arg("infer")
         .arg("--model")

@@ -1,6 +1,25 @@
 //! Helpers shared by the binary's integration tests.
 #![allow(dead_code)]
 
+use std::process::Command;
+
+/// The `vla` binary under test. `VLA_TEST_RUNNER` (a command and its arguments, split at
+/// spaces) runs it through an emulator, as cargo's target runner runs the tests themselves:
+/// `tools/cross/test_aarch64.sh` sets both to `qemu-aarch64 -L /usr/aarch64-linux-gnu`.
+pub fn vla_command() -> Command {
+    let bin = env!("CARGO_BIN_EXE_vla");
+    let runner = std::env::var("VLA_TEST_RUNNER").unwrap_or_default();
+    let mut words = runner.split_whitespace();
+    match words.next() {
+        Some(program) => {
+            let mut command = Command::new(program);
+            command.args(words).arg(bin);
+            command
+        }
+        None => Command::new(bin),
+    }
+}
+
 /// A `.npy` file: `descr` such as `<f4`, `<f8`, `<i8`, the shape, and the raw little-endian body.
 pub fn npy(descr: &str, shape: &[usize], body: Vec<u8>) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
