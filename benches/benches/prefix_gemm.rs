@@ -1,12 +1,14 @@
-//! Many-row GEMM (the prefix's and the vision tower's linear layers) on the two packed
+//! Many-row GEMM (the prefix's and the vision tower's linear layers) on the packed
 //! implementations, f32 and bf16 weights: the `gemm` crate (bf16 widened into a buffer block
-//! by block first) and, on x86-64 with AVX2, ours (bf16 widened while packed). Calls
-//! alternate between the four so that drift on a shared machine hits all of them.
+//! by block first), faer (f32) and, on x86-64 with AVX2, ours (bf16 widened while packed).
+//! Every one is first checked against the crate's product; then calls alternate between them
+//! so that drift on a shared machine hits all of them.
 //!
 //!     cargo bench -p vla-benches --bench prefix_gemm      # VLA_BENCH_RUNS (default 5)
 //!
 //! `VLA_BENCH_SHAPES=expert` (or `all`) times the action expert's 50-row shapes instead (or
-//! too), beside the dot-product tiles the linear layers run there.
+//! too), beside the dot-product tiles the linear layers run there; `VLA_BENCH_SHAPES=M,N,K`
+//! times that one shape.
 
 use vla_benches::{gemm_operands, median, runs};
 use vla_kernels::{matmul, Backend, Output};
@@ -30,6 +32,14 @@ fn main() {
     let shapes: Vec<_> = match std::env::var("VLA_BENCH_SHAPES").as_deref() {
         Ok("expert") => expert.to_vec(),
         Ok("all") => shapes.iter().chain(&expert).copied().collect(),
+        Ok(custom) if custom.contains(',') => {
+            let d: Vec<usize> = custom.split(',').filter_map(|v| v.parse().ok()).collect();
+            let [m, n, k] = d[..] else {
+                eprintln!("VLA_BENCH_SHAPES={custom}: give one shape as M,N,K (three numbers)");
+                std::process::exit(2);
+            };
+            vec![("custom", m, n, k)]
+        }
         _ => shapes.to_vec(),
     };
     let n_runs = runs(5);
@@ -67,6 +77,7 @@ fn main() {
                 }),
             ),
         ];
+        cases.push(("faer f32", Box::new(|y| faer_into(x, w, y, m, n, k))));
         #[cfg(target_arch = "x86_64")]
         if Backend::available_f32().contains(&Backend::Avx2) {
             use matmul::packed_avx2::{gemm_into, Weights};
@@ -92,6 +103,21 @@ fn main() {
                 Box::new(move |y| matmul::matmul_bf16_with(bf16_tiles, x, wb, None, y, m, n, k)),
             ));
         }
+        // Every case must compute the same product before its time means anything.
+        let mut first = vec![0.0f32; m * n];
+        cases[0].1(&mut first);
+        let scale = first.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+        for (name, f) in cases.iter_mut().skip(1) {
+            f(&mut y);
+            let worst = y
+                .iter()
+                .zip(&first)
+                .fold(0.0f32, |a, (u, v)| a.max((u - v).abs()));
+            assert!(
+                worst <= 1e-2 * scale,
+                "{name} differs from the gemm crate by {worst}"
+            );
+        }
         let mut ms = vec![Vec::new(); cases.len()];
         for run in 0..=n_runs {
             for (c, (_, f)) in cases.iter_mut().enumerate() {
@@ -115,4 +141,15 @@ fn main() {
             );
         }
     }
+}
+
+/// `y = x · wᵀ` on faer's matmul, on as many threads as our kernels use.
+fn faer_into(x: &[f32], w: &[f32], y: &mut [f32], m: usize, n: usize, k: usize) {
+    use faer::{linalg::matmul::matmul, Accum, MatMut, MatRef, Par};
+    let x = MatRef::from_row_major_slice(x, m, k);
+    let wt = MatRef::from_row_major_slice(w, n, k).transpose();
+    let y = MatMut::from_row_major_slice_mut(y, m, n);
+    let threads = std::num::NonZero::new(vla_kernels::dispatch::threads())
+        .unwrap_or(std::num::NonZero::<usize>::MIN);
+    matmul(y, Accum::Replace, x, wt, 1.0f32, Par::Rayon(threads));
 }

@@ -30,14 +30,15 @@ use super::contract::{add_bias, check};
 const MR: usize = 6;
 /// Weight rows (output columns) of a register tile: two 8-lane vectors.
 const NR: usize = 16;
-/// K of one packed panel: a 16-row sliver of it (16 KiB) stays in L1 while the activation
-/// slivers stream past.
-const KC: usize = 256;
+/// K of one packed panel.
+pub(super) const KC: usize = 512;
 /// Activation rows of a packed block (144 KiB at [`KC`]), which stays in L2.
-const MC: usize = 144;
-/// Weight rows of a packed panel (4 MiB at [`KC`], in L3). With [`MC`] and [`KC`] these are
-/// BLIS's blocking for this tile on Zen.
-const NC: usize = 4080;
+pub(super) const MC: usize = 72;
+/// Weight rows of a packed panel (2 MiB at [`KC`]). [`KC`], [`MC`] and this were chosen by a
+/// sweep on a Zen 3 (`prefix_gemm` bench, README "Speed"): against BLIS's Zen blocking
+/// (256, 144, 4080) a longer K and smaller blocks were faster at the model's shapes, by about
+/// as much as the machine's noise on the smaller ones.
+pub(super) const NC: usize = 1024;
 
 /// The weights of [`gemm_into`]: n × k, row-major.
 #[derive(Clone, Copy)]
@@ -293,6 +294,13 @@ unsafe fn tile(
     rows: usize,
     cols: usize,
 ) {
+    // y's tile is read (or written) only after the K loop: fetch its lines now, so that they
+    // arrive while the loop runs rather than stall the stores (y rarely fits in cache).
+    for i in 0..rows {
+        let out = c.add(i * ldc) as *const i8;
+        _mm_prefetch::<_MM_HINT_T0>(out);
+        _mm_prefetch::<_MM_HINT_T0>(out.add(60));
+    }
     let mut acc = [[_mm256_setzero_ps(); 2]; MR];
     for p in 0..kc {
         let b0 = _mm256_loadu_ps(b.add(p * NR));

@@ -110,11 +110,19 @@ fn f32_kernels_match_the_triple_loop() {
     }
 }
 
-/// Shapes that cross every block edge of our AVX2 packed GEMM (144 rows, 256 of K, 4080
-/// weight rows, 6 × 16 tiles) with ragged ends, besides [`SHAPES`].
+/// Shapes that cross every block edge of our AVX2 packed GEMM (its activation blocks, K panels
+/// and weight panels, the latter per thread on two threads, and the 6 × 16 tiles) with ragged
+/// ends, besides [`SHAPES`].
 #[cfg(target_arch = "x86_64")]
-const PACKED_AVX2_SHAPES: &[(usize, usize, usize)] =
-    &[(150, 4100, 300), (97, 17, 513), (6, 16, 8), (290, 40, 7)];
+const PACKED_AVX2_SHAPES: &[(usize, usize, usize)] = {
+    use packed_avx2::{KC, MC, NC};
+    &[
+        (MC + 9, 2 * NC + 40, KC + 77),
+        (97, 17, KC + 1),
+        (6, 16, 8),
+        (2 * MC + 2, 40, 7),
+    ]
+};
 
 #[cfg(target_arch = "x86_64")]
 #[test]
