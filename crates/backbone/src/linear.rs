@@ -9,6 +9,33 @@ use vla_kernels::{Backend, Output};
 /// From this many rows on, f32 layers — and bf16 layers on CPUs without AMX, widened block by
 /// block — use the `gemm` crate's packed kernels instead of our dot-product tiles.
 const PACKED_MIN_ROWS: usize = 64;
+/// bf16 layers on our AVX2 packed GEMM already from this many rows (the action expert's 50):
+/// there, widening the weights once while packing beats widening them in every tile's
+/// registers (the `prefix_gemm` bench: about even at 32 rows, ahead at 50).
+const OUR_AVX2_BF16_MIN_ROWS: usize = 32;
+
+/// Whether a layer of `rows` rows runs the packed kernels rather than the dot-product tiles.
+fn packed_rows(bf16_weights: bool, rows: usize) -> bool {
+    if !bf16_weights {
+        rows >= PACKED_MIN_ROWS
+    } else if matmul::packed::bf16_rows_on_our_avx2() {
+        rows >= OUR_AVX2_BF16_MIN_ROWS
+    } else {
+        rows >= PACKED_MIN_ROWS && Backend::for_bf16_rows(rows) != Backend::Amx
+    }
+}
+
+/// The kernel a linear layer of `rows` rows runs on this CPU, for reports (`vla bench` names
+/// the action expert's).
+pub fn linear_kernel_name(bf16_weights: bool, rows: usize) -> &'static str {
+    if packed_rows(bf16_weights, rows) {
+        matmul::many_rows_kernel_name(bf16_weights)
+    } else if bf16_weights {
+        vla_kernels::dispatch::kernel_name_for(Backend::for_bf16_rows(rows), true)
+    } else {
+        vla_kernels::dispatch::kernel_name(false)
+    }
+}
 
 /// `y = x·Wᵀ + b` over the last dimension, for inputs of any rank.
 ///
@@ -106,7 +133,7 @@ impl Linear {
         let out = Output::uninit(&mut y.spare_capacity_mut()[..rows * n]);
         match w_cpu {
             // Many rows (the prefix, the vision tower): the packed GEMM beats the dot products.
-            CpuStorage::F32(w) if rows >= PACKED_MIN_ROWS => {
+            CpuStorage::F32(w) if packed_rows(false, rows) => {
                 matmul::f32_packed_into(x, &w[w_start..w_end], bias, out, rows, n, in_dim)
             }
             CpuStorage::F32(w) => {
@@ -114,9 +141,7 @@ impl Linear {
                 matmul::f32_into(backend, x, &w[w_start..w_end], bias, out, rows, n, in_dim)
             }
             // The same without AMX (the widened, or even vdpbf16ps, tiles are slower there).
-            CpuStorage::BF16(w)
-                if rows >= PACKED_MIN_ROWS && Backend::for_bf16_rows(rows) != Backend::Amx =>
-            {
+            CpuStorage::BF16(w) if packed_rows(true, rows) => {
                 matmul::bf16_packed_into(x, &w[w_start..w_end], bias, out, rows, n, in_dim)
             }
             CpuStorage::BF16(w) => {
@@ -152,5 +177,81 @@ impl Module for Linear {
             y = y.broadcast_add(bias)?;
         }
         y.to_dtype(x.dtype())?.reshape(out_dims)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    /// Deterministic values in [-1, 1).
+    fn values(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+            })
+            .collect()
+    }
+
+    /// Every row count a bf16 layer meets (the adaRMS 1, the action expert's 50, the prefix's
+    /// hundreds) gives x rounded to bf16 times the bf16 weight, summed exactly (f64) but for
+    /// f32 rounding, whichever kernel the rows route it to here.
+    #[test]
+    fn bf16_layers_compute_the_rounded_product_at_every_row_count() {
+        let (n, k) = (40, 300);
+        let w: Vec<bf16> = values(n * k, 7).into_iter().map(bf16::from_f32).collect();
+        let bias = values(n, 8);
+        let weight = Tensor::from_vec(w.clone(), (n, k), &Device::Cpu).unwrap();
+        let b = Tensor::from_vec(bias.clone(), n, &Device::Cpu).unwrap();
+        let layer = Linear::new(weight, Some(b));
+        for rows in [1, 15, 16, 31, 32, 50, 63, 64, 100] {
+            let x = values(rows * k, rows as u64);
+            let input = Tensor::from_vec(x.clone(), (rows, k), &Device::Cpu).unwrap();
+            let y: Vec<f32> = layer
+                .forward(&input)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            for r in 0..rows {
+                for c in 0..n {
+                    let (mut want, mut size) = (bias[c] as f64, bias[c].abs() as f64);
+                    for p in 0..k {
+                        let xv = bf16::from_f32(x[r * k + p]).to_f64();
+                        let prod = xv * w[c * k + p].to_f64();
+                        want += prod;
+                        size += prod.abs();
+                    }
+                    let got = y[r * n + c] as f64;
+                    assert!(
+                        (got - want).abs() <= 1e-5 * size,
+                        "{rows} rows on {}: y[{r}][{c}] = {got}, want {want}",
+                        linear_kernel_name(true, rows)
+                    );
+                }
+            }
+        }
+    }
+
+    /// bf16 on AVX2 runs the action expert's rows on our packed GEMM, fewer on the dot tiles.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn bf16_on_avx2_runs_the_expert_rows_packed() {
+        if !matmul::packed::bf16_rows_on_our_avx2() {
+            eprintln!("skipped: AVX2 is not this CPU's (or VLA_CPU's) top level");
+            return;
+        }
+        let packed = "packed-avx2-fma-bf16-widened-in-packing";
+        assert_eq!(linear_kernel_name(true, 50), packed);
+        assert_eq!(linear_kernel_name(true, OUR_AVX2_BF16_MIN_ROWS), packed);
+        assert_eq!(linear_kernel_name(true, 1), "avx2-fma-bf16-widened");
+        assert_eq!(linear_kernel_name(false, 50), "avx2-fma");
+        assert_eq!(linear_kernel_name(false, 64), "gemm-crate-packed-f32");
     }
 }

@@ -303,6 +303,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let threads = vla_backbone::threads();
     let kernel = vla_backbone::kernel_name(args.precision == Precision::Bf16);
     let many_rows_kernel = vla_backbone::many_rows_kernel_name(args.precision == Precision::Bf16);
+    // The action expert's linear layers run one row per action of the chunk.
+    let expert_kernel = vla_backbone::linear::linear_kernel_name(
+        args.precision == Precision::Bf16,
+        model.chunk_size(),
+    );
 
     if args.json {
         let out = json!({
@@ -313,6 +318,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             "device": args.device,
             "kernel": kernel,
             "many_rows_kernel": many_rows_kernel,
+            "action_expert_kernel": expert_kernel,
             "threads": threads,
             "runs": args.runs,
             "warmup": args.warmup,
@@ -355,12 +361,13 @@ pub fn run(args: BenchArgs) -> Result<()> {
         })
     };
     println!(
-        "vla bench · {} ({}) · {:?} · kernel {} (many rows: {}) · {} threads · {} runs (+{} warm-up)",
+        "vla bench · {} ({}) · {:?} · kernel {} (many rows: {}; action expert: {}) · {} threads · {} runs (+{} warm-up)",
         dir.display(),
         model.family().name(),
         args.precision,
         kernel,
         many_rows_kernel,
+        expert_kernel,
         threads,
         args.runs,
         args.warmup

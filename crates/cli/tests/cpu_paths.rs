@@ -169,6 +169,11 @@ fn bench_names_the_capped_kernel() {
                 many_rows("avx2", "bf16"),
                 "packed-avx2-fma-bf16-widened-in-packing"
             );
+            // The tiny fixture's 10 actions are too few rows for the packed GEMM.
+            assert_eq!(
+                bench("avx2", "bf16").0["action_expert_kernel"],
+                "avx2-fma-bf16-widened"
+            );
         }
     }
     if cfg!(target_arch = "aarch64") {

@@ -132,6 +132,11 @@ pub fn kernel_name(bf16_weights: bool) -> &'static str {
     } else {
         Backend::detect_f32()
     };
+    kernel_name_for(backend, bf16_weights)
+}
+
+/// The name [`kernel_name`] gives `backend`'s kernel for f32 or bf16 weights.
+pub fn kernel_name_for(backend: Backend, bf16_weights: bool) -> &'static str {
     match (bf16_weights, backend) {
         (_, Backend::Amx) => "amx-bf16-tdpbf16ps",
         (_, Backend::Avx512Bf16) => "avx512bf16-vdpbf16ps",
