@@ -58,7 +58,7 @@ fn main() {
         let mut cases: Vec<Case> = vec![
             (
                 "gemm crate f32",
-                Box::new(|y| matmul::f32_packed_into(x, w, None, Output::from(y), m, n, k)),
+                Box::new(|y| matmul::f32_gemm_crate_into(x, w, None, Output::from(y), m, n, k)),
             ),
             (
                 "gemm crate bf16 (widened blocks)",

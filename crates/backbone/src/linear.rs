@@ -18,7 +18,7 @@ const OUR_AVX2_BF16_MIN_ROWS: usize = 32;
 fn packed_rows(bf16_weights: bool, rows: usize) -> bool {
     if !bf16_weights {
         rows >= PACKED_MIN_ROWS
-    } else if matmul::packed::bf16_rows_on_our_avx2() {
+    } else if matmul::packed::rows_on_our_avx2() {
         rows >= OUR_AVX2_BF16_MIN_ROWS
     } else {
         rows >= PACKED_MIN_ROWS && Backend::for_bf16_rows(rows) != Backend::Amx
@@ -243,7 +243,7 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn bf16_on_avx2_runs_the_expert_rows_packed() {
-        if !matmul::packed::bf16_rows_on_our_avx2() {
+        if !matmul::packed::rows_on_our_avx2() {
             eprintln!("skipped: AVX2 is not this CPU's (or VLA_CPU's) top level");
             return;
         }
@@ -252,6 +252,6 @@ mod tests {
         assert_eq!(linear_kernel_name(true, OUR_AVX2_BF16_MIN_ROWS), packed);
         assert_eq!(linear_kernel_name(true, 1), "avx2-fma-bf16-widened");
         assert_eq!(linear_kernel_name(false, 50), "avx2-fma");
-        assert_eq!(linear_kernel_name(false, 64), "gemm-crate-packed-f32");
+        assert_eq!(linear_kernel_name(false, 64), "packed-avx2-fma");
     }
 }

@@ -152,7 +152,7 @@ fn bench_names_the_capped_kernel() {
     };
     assert_eq!(kernel("scalar", "f32"), "scalar-f32");
     assert_eq!(kernel("scalar", "bf16"), "scalar-bf16");
-    // f32, and bf16 below AVX2, stay on the gemm crate (which follows the CPU).
+    // Below AVX2 the many-row products stay on the gemm crate (which follows the CPU).
     assert_eq!(many_rows("scalar", "f32"), "gemm-crate-packed-f32");
     assert_eq!(
         many_rows("scalar", "bf16"),
@@ -164,7 +164,7 @@ fn bench_names_the_capped_kernel() {
         if cpu_has(&["avx2", "fma"]) {
             assert_eq!(kernel("avx2", "f32"), "avx2-fma");
             assert_eq!(kernel("avx2", "bf16"), "avx2-fma-bf16-widened");
-            assert_eq!(many_rows("avx2", "f32"), "gemm-crate-packed-f32");
+            assert_eq!(many_rows("avx2", "f32"), "packed-avx2-fma");
             assert_eq!(
                 many_rows("avx2", "bf16"),
                 "packed-avx2-fma-bf16-widened-in-packing"

@@ -50,8 +50,8 @@ mod tests;
 mod tiling;
 
 pub use packed::{
-    bf16_packed_into, f32_packed_into, gemm_strided, many_rows_kernel_name, matmul_f32_packed,
-    Strided,
+    bf16_packed_into, f32_gemm_crate_into, f32_packed_into, gemm_strided, many_rows_kernel_name,
+    matmul_f32_packed, Strided,
 };
 
 /// `y (m × n) = x (m × k) · wᵀ`, `w` is (n × k) f32, all row-major; `bias` (n) is added.

@@ -1,5 +1,5 @@
 //! The many-row products: the `gemm` crate's packed f32 kernels (the ones candle's matmul
-//! uses), called directly, and for bf16 weights on AVX2 CPUs our packed GEMM
+//! uses), called directly, and on CPUs whose top level is AVX2 our packed GEMM
 //! ([`super::packed_avx2`]):
 //! for many rows they beat the dot-product tiles (`cargo bench -p vla-benches --bench matmul`
 //! compares the two and candle's matmul in one run), and the CPU attention runs its strided
@@ -26,12 +26,13 @@ use super::packed_avx2::Weights;
 /// activations is a small part of the products.
 pub const WIDENED_BLOCK: (usize, usize) = (512, 1024);
 
-/// Whether many-row bf16 products run on our AVX2 packed GEMM ([`super::packed_avx2`]) rather
-/// than widened into the `gemm` crate: where AVX2 + FMA is this CPU's top f32 level (or
-/// `VLA_CPU` caps it there). f32 stays on the crate everywhere: at full size on a Zen 3 the
-/// crate's f32 chunk was a little faster than ours, and bf16 on ours no slower than it, where
-/// widening into the crate had made bf16 slower than f32 (README, "Speed").
-pub fn bf16_rows_on_our_avx2() -> bool {
+/// Whether many-row products run on our AVX2 packed GEMM ([`super::packed_avx2`]) rather than
+/// the `gemm` crate: where AVX2 + FMA is this CPU's top f32 level (or `VLA_CPU` caps it
+/// there). On a Zen 3 ours was faster than the crate in f32 over a whole chunk and on most
+/// of the model's shapes in the kernel bench once its blocking was tuned, and it keeps bf16
+/// no slower than f32, where widening into the crate had made bf16 slower (README, "Speed").
+/// Which row counts count as many is the linear layer's choice (`vla_backbone::linear`).
+pub fn rows_on_our_avx2() -> bool {
     cfg!(target_arch = "x86_64") && Backend::detect_f32() == Backend::Avx2
 }
 
@@ -39,12 +40,9 @@ pub fn bf16_rows_on_our_avx2() -> bool {
 /// for reports: AMX tiles for bf16 where the CPU has them, else [`f32_packed_into`]'s /
 /// [`bf16_packed_into`]'s.
 pub fn many_rows_kernel_name(bf16_weights: bool) -> &'static str {
-    match (
-        bf16_weights,
-        Backend::detect_bf16(),
-        bf16_rows_on_our_avx2(),
-    ) {
-        (false, _, _) => "gemm-crate-packed-f32",
+    match (bf16_weights, Backend::detect_bf16(), rows_on_our_avx2()) {
+        (false, _, true) => "packed-avx2-fma",
+        (false, _, false) => "gemm-crate-packed-f32",
         (true, Backend::Amx, _) => "amx-bf16-tdpbf16ps",
         (true, _, true) => "packed-avx2-fma-bf16-widened-in-packing",
         (true, _, false) => "gemm-crate-packed-f32-bf16-widened-blocks",
@@ -64,9 +62,26 @@ pub fn matmul_f32_packed(
     f32_packed_into(x, w, bias, Output::from(y), m, n, k)
 }
 
-/// [`matmul_f32_packed`] into an output that may start uninitialised: the `gemm` crate on
-/// every CPU.
+/// [`matmul_f32_packed`] into an output that may start uninitialised: our AVX2 GEMM where
+/// [`rows_on_our_avx2`], else the `gemm` crate.
 pub fn f32_packed_into(
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    y: Output,
+    m: usize,
+    n: usize,
+    k: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if rows_on_our_avx2() {
+        return super::packed_avx2::gemm_into(x, Weights::F32(w), bias, y, m, n, k);
+    }
+    f32_gemm_crate_into(x, w, bias, y, m, n, k)
+}
+
+/// [`f32_packed_into`] on the `gemm` crate whatever the CPU (tests and benches compare).
+pub fn f32_gemm_crate_into(
     x: &[f32],
     w: &[f32],
     bias: Option<&[f32]>,
@@ -115,7 +130,7 @@ pub fn bf16_packed_into(
     k: usize,
 ) {
     #[cfg(target_arch = "x86_64")]
-    if bf16_rows_on_our_avx2() {
+    if rows_on_our_avx2() {
         return super::packed_avx2::gemm_into(&rounded(x), Weights::Bf16(w), bias, y, m, n, k);
     }
     let (rows, depth) = WIDENED_BLOCK;

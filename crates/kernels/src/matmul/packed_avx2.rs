@@ -1,8 +1,9 @@
-//! Our packed GEMM for AVX2 + FMA, for many rows of bf16 weights (the prefix, the vision
-//! tower) on x86-64 CPUs without AVX-512: BLIS's loop nest around a 6 × 16 register tile,
+//! Our packed GEMM for AVX2 + FMA, for many rows of f32 weights (the prefix, the vision tower)
+//! and bf16 weights from a few dozen rows (those and the action expert's 50) on x86-64 CPUs
+//! without AVX-512: BLIS's loop nest around a 6 × 16 register tile,
 //! `y (m × n) = x (m × k) · wᵀ` with `w` (n × k, the checkpoint's layout) f32 or bf16.
 //!
-//! Why not only the `gemm` crate ([`super::packed`]): a packed GEMM copies every weight panel
+//! Why not the `gemm` crate ([`super::packed`]) there: a packed GEMM copies every weight panel
 //! into its own layout before multiplying, and here that copy widens bf16 weights to f32 on
 //! the way. So bf16 runs f32's micro-kernel with half the weight reads and no separate
 //! widening pass, where the `gemm` crate needs the weights widened into a buffer first and
@@ -43,8 +44,7 @@ pub(super) const NC: usize = 1024;
 /// The weights of [`gemm_into`]: n × k, row-major.
 #[derive(Clone, Copy)]
 pub enum Weights<'a> {
-    /// The linear layers' f32 products stay on the `gemm` crate (see
-    /// [`super::packed::bf16_rows_on_our_avx2`]); benches compare the two with this.
+    /// The many-row f32 products on AVX2 CPUs ([`super::packed::rows_on_our_avx2`]).
     F32(&'a [f32]),
     /// Widened to f32 exactly (a bf16 is an f32's upper half) as the panels are packed.
     Bf16(&'a [bf16]),

@@ -107,6 +107,13 @@ fn f32_kernels_match_the_triple_loop() {
         matmul_f32_packed(&x, &w, Some(&bias), &mut y, m, n, k);
         let err = max_err(&y, &want, k);
         assert!(err < 1e-6, "packed f32 ({m}, {n}, {k}): scaled error {err}");
+        let mut y = vec![f32::NAN; m * n];
+        f32_gemm_crate_into(&x, &w, Some(&bias), Output::from(&mut y[..]), m, n, k);
+        let err = max_err(&y, &want, k);
+        assert!(
+            err < 1e-6,
+            "gemm crate f32 ({m}, {n}, {k}): scaled error {err}"
+        );
     }
 }
 
