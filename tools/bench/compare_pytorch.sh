@@ -15,8 +15,8 @@
 # (ATEN_CPU_CAPABILITY), oneDNN (ONEDNN_MAX_CPU_ISA, its bf16 GEMMs) and MKL
 # (MKL_ENABLE_INSTRUCTIONS, its f32 GEMMs); any of the three already set is kept. A cap
 # only lowers: above what the CPU has, each runs the best it has (the table names what ran).
-# Neither cap reaches the `gemm` crate's packed kernels (vla's many-row f32 products), which
-# follow the CPU.
+# Below avx2 the cap does not reach the `gemm` crate's packed kernels (vla's many-row
+# products there), which follow the CPU.
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
 FIXTURE="${1:-$ROOT/weights/full_random}"
@@ -74,8 +74,10 @@ rows = [
     ("vla (Rust)", "bf16", chunk_s(v["bf16"]), v["bf16"], t["bfloat16"]["median_s"]),
 ]
 print(f"\nfixture: {fixture} · threads: torch {t['float32']['torch_threads']}, vla {v['f32']['threads']}")
-print(f"vla kernels: f32 {v['f32']['kernel']}, bf16 {v['bf16']['kernel']} (few-row products; many rows: "
-      f"the gemm crate's packed f32 kernels{', AMX tiles for bf16' if v['bf16']['kernel'].startswith('amx') else ''})")
+def kernels(r):
+    # What `vla bench` names: few rows, many rows, the action expert's rows (older JSON lacks some).
+    return " / ".join(r.get(k, "?") for k in ("kernel", "many_rows_kernel", "action_expert_kernel"))
+print(f"vla kernels (few rows / many rows / action expert): f32 {kernels(v['f32'])}; bf16 {kernels(v['bf16'])}")
 print(f"PyTorch: ATen capability {t['float32'].get('cpu_capability', '?')}, caps {t['float32'].get('cpu_caps', {})}\n")
 print("| engine | precision | chunk s (median) | vision s | prefix LM s | denoise s | per step ms | peak RSS GiB | warm load s | vs PyTorch same dtype |")
 print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")

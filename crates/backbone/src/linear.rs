@@ -184,19 +184,7 @@ impl Module for Linear {
 mod tests {
     use super::*;
     use candle_core::Device;
-
-    /// Deterministic values in [-1, 1).
-    fn values(n: usize, seed: u64) -> Vec<f32> {
-        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 7;
-                s ^= s << 17;
-                (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
-            })
-            .collect()
-    }
+    use vla_kernels::test_values::values;
 
     /// Every row count a bf16 layer meets (the adaRMS 1, the action expert's 50, the prefix's
     /// hundreds) gives x rounded to bf16 times the bf16 weight, summed exactly (f64) but for
@@ -204,13 +192,16 @@ mod tests {
     #[test]
     fn bf16_layers_compute_the_rounded_product_at_every_row_count() {
         let (n, k) = (40, 300);
-        let w: Vec<bf16> = values(n * k, 7).into_iter().map(bf16::from_f32).collect();
-        let bias = values(n, 8);
+        let w: Vec<bf16> = values(n * k, 7, 1.0)
+            .into_iter()
+            .map(bf16::from_f32)
+            .collect();
+        let bias = values(n, 8, 1.0);
         let weight = Tensor::from_vec(w.clone(), (n, k), &Device::Cpu).unwrap();
         let b = Tensor::from_vec(bias.clone(), n, &Device::Cpu).unwrap();
         let layer = Linear::new(weight, Some(b));
         for rows in [1, 15, 16, 31, 32, 50, 63, 64, 100] {
-            let x = values(rows * k, rows as u64);
+            let x = values(rows * k, rows as u64, 1.0);
             let input = Tensor::from_vec(x.clone(), (rows, k), &Device::Cpu).unwrap();
             let y: Vec<f32> = layer
                 .forward(&input)

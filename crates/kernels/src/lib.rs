@@ -21,8 +21,8 @@ pub mod dispatch;
 pub mod matmul;
 pub mod memory;
 pub mod output;
-#[cfg(test)]
-mod test_values;
+#[doc(hidden)]
+pub mod test_values;
 
 pub use dispatch::Backend;
 pub use output::Output;
