@@ -6,8 +6,9 @@ use std::sync::Arc;
 use vla_kernels::matmul;
 use vla_kernels::{Backend, Output};
 
-/// From this many rows on, f32 layers — and bf16 layers on CPUs without AMX, widened block by
-/// block — use the `gemm` crate's packed kernels instead of our dot-product tiles.
+/// From this many rows on, f32 layers — and bf16 layers on CPUs without AMX — run a packed GEMM
+/// (`matmul::f32_packed_into` / `bf16_packed_into`: ours where AVX2 is the top level, else the
+/// `gemm` crate) instead of our dot-product tiles.
 const PACKED_MIN_ROWS: usize = 64;
 /// bf16 layers on our AVX2 packed GEMM already from this many rows (the action expert's 50):
 /// there, widening the weights once while packing beats widening them in every tile's
