@@ -10,7 +10,8 @@
 # Installs what it needs (Debian: qemu-user, the aarch64 cross gcc and libc; rustup: the
 # target) when it is missing; if that fails it says so and exits with
 # AARCH64_INSTALL_FAILURE_STATUS (default 1; CI sets 0, so that a registry outage does not
-# fail the build, while a failing test still does). CARGO_TARGET_DIR defaults to target/aarch64 beside the host build.
+# fail the build, while a failing test still does). CARGO_TARGET_DIR defaults to
+# target/aarch64, beside the host build.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 
@@ -23,9 +24,10 @@ install() {
         DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
             qemu-user gcc-aarch64-linux-gnu libc6-dev-arm64-cross >&2 \
             || { apt-get update -qq >&2 && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
-                --no-install-recommends qemu-user gcc-aarch64-linux-gnu libc6-dev-arm64-cross >&2; }
+                --no-install-recommends qemu-user gcc-aarch64-linux-gnu libc6-dev-arm64-cross >&2; } \
+            || return 1
     fi
-    rustup target list --installed | grep -qx "$TARGET" || rustup target add "$TARGET" >&2
+    rustup target list --installed | grep -qx "$TARGET" || rustup target add "$TARGET" >&2 || return 1
 }
 if ! install; then
     # Only the tools could not be had (no root, no apt, no rustup download): say so loudly and
