@@ -152,12 +152,20 @@ fn bench_names_the_capped_kernel() {
     };
     assert_eq!(kernel("scalar", "f32"), "scalar-f32");
     assert_eq!(kernel("scalar", "bf16"), "scalar-bf16");
-    // Below AVX2 the many-row products stay on the gemm crate (which follows the CPU).
-    assert_eq!(many_rows("scalar", "f32"), "gemm-crate-packed-f32");
-    assert_eq!(
-        many_rows("scalar", "bf16"),
-        "gemm-crate-packed-f32-bf16-widened-blocks"
-    );
+    // Below AVX2 (NEON included) the many-row products stay on the gemm crate (which follows
+    // the CPU).
+    let crate_levels: &[&str] = if cfg!(target_arch = "aarch64") {
+        &["scalar", "neon"]
+    } else {
+        &["scalar"]
+    };
+    for &level in crate_levels {
+        assert_eq!(many_rows(level, "f32"), "gemm-crate-packed-f32");
+        assert_eq!(
+            many_rows(level, "bf16"),
+            "gemm-crate-packed-f32-bf16-widened-blocks"
+        );
+    }
     if cfg!(target_arch = "x86_64") {
         // The other architecture's level allows no more than scalar.
         assert_eq!(kernel("neon", "f32"), "scalar-f32");
@@ -181,11 +189,6 @@ fn bench_names_the_capped_kernel() {
         assert_eq!(kernel("neon", "bf16"), "neon-fma-bf16-widened");
         // Every level above neon is neon here.
         assert_eq!(kernel("avx2", "f32"), "neon-fma");
-        assert_eq!(many_rows("neon", "f32"), "gemm-crate-packed-f32");
-        assert_eq!(
-            many_rows("neon", "bf16"),
-            "gemm-crate-packed-f32-bf16-widened-blocks"
-        );
     }
     if cpu_has(&["avx512f", "avx512bw", "avx512vl", "avx512dq"]) {
         assert_eq!(kernel("avx512", "f32"), "avx512f-fma");
