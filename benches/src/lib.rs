@@ -7,21 +7,10 @@ pub mod peak;
 
 use std::time::Instant;
 
-/// Deterministic pseudo-random values in [-0.5, 0.5) (xorshift), the benches' inputs.
-pub fn values(len: usize, seed: u32) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(2_654_435_761) | 1;
-    (0..len)
-        .map(|_| {
-            s ^= s << 13;
-            s ^= s >> 17;
-            s ^= s << 5;
-            (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-        })
-        .collect()
-}
-
 /// The GEMM benches' operands for `y (m × n) = x (m × k) · wᵀ`: x, w, w rounded to bf16.
 pub fn gemm_operands(m: usize, n: usize, k: usize) -> (Vec<f32>, Vec<f32>, Vec<half::bf16>) {
+    // The kernels' own deterministic values, in [-0.5, 0.5).
+    let values = |len, seed| vla_kernels::test_values::values(len, seed, 0.5);
     let (x, w) = (values(m * k, 1), values(n * k, 2));
     let wb = w.iter().map(|&v| half::bf16::from_f32(v)).collect();
     (x, w, wb)
