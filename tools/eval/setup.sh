@@ -9,9 +9,10 @@
 #
 #   EVAL_PROFILE=client tools/eval/setup.sh   # harness only (no torch/lerobot): what CI needs
 #
-# Env: EVAL_VENV (default /work/venv/eval), PYTHON (default pyenv's 3.12.1),
+# Env: EVAL_VENV (default /work/venv/eval), PYTHON (default pyenv's 3.12.1; must be 3.12),
 #      EVAL_PROFILE (full: + lerobot[pi]==0.6.1 for collect/train; client: metaworld + openpi-client),
 #      EVAL_APT=0 to skip the Debian Mesa packages (root + apt needed otherwise).
+# Versions: exact pins in constraints-client.txt / constraints-full.txt beside this script.
 # Heavy steps run under `nice -n 15` (the machine is shared).
 set -euo pipefail
 VENV="${EVAL_VENV:-/work/venv/eval}"
@@ -33,29 +34,44 @@ if [[ ! -x "$VENV/bin/python" ]]; then
     mkdir -p "$(dirname "$VENV")"
     "$PY" -m venv "$VENV"
 fi
+# The pins (constraints-*.txt beside this script) are for Python 3.12.
+pyver="$("$VENV/bin/python" -c 'import sys; print("%d.%d" % sys.version_info[:2])')"
+[[ "$pyver" == 3.12 ]] || { echo "setup.sh: $VENV has Python $pyver; the pinned versions need 3.12 (set PYTHON, or another EVAL_VENV)" >&2; exit 1; }
 PROFILE="${EVAL_PROFILE:-full}"
-pip=("$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade-strategy only-if-needed)
-if [[ "$PROFILE" == client ]]; then
-    if ! "$VENV/bin/python" -c 'import importlib.metadata as m, sys, metaworld, mujoco, packaging; sys.exit(m.version("metaworld") != "3.1.1")' 2>/dev/null; then
-        nice -n 15 "${pip[@]}" "metaworld==3.1.1" packaging matplotlib >&2
-    fi
-elif ! "$VENV/bin/python" - <<'PYEOF' 2>/dev/null
-import importlib.metadata as m, sys
-ok = m.version("lerobot") == "0.6.1" and m.version("metaworld") == "3.1.1"
-import lerobot.policies.pi05.modeling_pi05, metaworld, mujoco, packaging, transformers  # noqa
-sys.exit(0 if ok else 1)
-PYEOF
-then
-    # gymnasium's mujoco module imports `packaging` without declaring it.
-    nice -n 15 "${pip[@]}" "lerobot[pi]==0.6.1" "metaworld==3.1.1" packaging matplotlib >&2
+# run_suite.sh asks for the client profile, by default in the same venv as the full one: a
+# venv that already holds lerobot keeps the full profile's pins (numpy 2, see below) rather
+# than have the client's numpy 1.26 break lerobot.
+if [[ "$PROFILE" == client ]] && "$VENV/bin/python" -c 'import importlib.metadata as m; m.version("lerobot")' 2>/dev/null; then
+    echo "setup.sh: $VENV holds lerobot (the full profile); keeping its pins" >&2
+    PROFILE=full
 fi
-if ! "$VENV/bin/python" -c 'import openpi_client.websocket_client_policy, openpi_client.image_tools, matplotlib' 2>/dev/null; then
-    # openpi-client 0.1.2 pins numpy<2 but lerobot 0.6.1 needs numpy 2; the client's own code
-    # (msgpack-numpy, websockets, PIL resize) works with numpy 2, so install it without its
-    # pins and add what it imports (typing_extensions is imported but undeclared).
-    nice -n 15 "${pip[@]}" --no-deps "openpi-client==0.1.2" >&2
-    nice -n 15 "${pip[@]}" msgpack websockets dm-tree typing_extensions pillow matplotlib >&2
-fi
+HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+# Every package comes from the profile's constraints file (exact versions, and why numpy is
+# where it is); pip does nothing when the venv already holds them.
+pip=("$VENV/bin/python" -m pip install --quiet --disable-pip-version-check)
+case "$PROFILE" in
+client)
+    # openpi-client with its own requirements (numpy<2 holds here); typing_extensions is
+    # imported by it but undeclared; gymnasium's mujoco module imports `packaging` without
+    # declaring it.
+    nice -n 15 "${pip[@]}" -c "$HERE/constraints-client.txt" \
+        "metaworld==3.1.1" "openpi-client==0.1.2" packaging matplotlib typing_extensions >&2
+    "$VENV/bin/python" -m pip check --disable-pip-version-check >&2
+    ;;
+full)
+    C="$HERE/constraints-full.txt"
+    nice -n 15 "${pip[@]}" -c "$C" "lerobot[pi]==0.6.1" "metaworld==3.1.1" packaging matplotlib >&2
+    # openpi-client 0.1.2 declares numpy<2, lerobot 0.6.1 needs numpy>=2: no numpy satisfies
+    # both, so the client comes without its requirements, and what it imports is added from
+    # the same pins (see constraints-full.txt).
+    nice -n 15 "${pip[@]}" -c "$C" --no-deps "openpi-client==0.1.2" >&2
+    nice -n 15 "${pip[@]}" -c "$C" msgpack websockets dm-tree typing_extensions pillow >&2
+    ;;
+*)
+    echo "setup.sh: EVAL_PROFILE is full or client, not $PROFILE" >&2
+    exit 1
+    ;;
+esac
 MUJOCO_GL="${MUJOCO_GL:-egl}" "$VENV/bin/python" -c '
 import importlib.metadata as m, metaworld, mujoco, openpi_client.websocket_client_policy, numpy
 v = lambda p: m.version(p) if any(d.metadata["Name"] == p for d in m.distributions()) else "-"
