@@ -10,6 +10,11 @@
 //!   Action Trigger, Uncertainty Proxy), parseable from strings via [`Strategy`].
 //! * [`ChunkRunner`] — one action per tick, re-planning when the executed
 //!   prefix runs out, recording horizons and executed actions.
+//! * [`AsyncRunner`] — the same on a policy thread: one action per tick from a
+//!   queue, never waiting for inference; lerobot's threshold trigger and
+//!   aggregate overlaps, RTC, and delay-aware AutoHorizon
+//!   ([`delay_aware_switch`]). Its rules are in the README, "Real-time
+//!   execution".
 //! * [`synthetic`] — radial-sink attention matrices for tests and demos.
 //!
 //! ## Conventions of Alg. 1 as implemented
@@ -87,6 +92,7 @@ pub mod attention;
 pub mod error;
 pub mod metrics;
 pub mod quantile;
+pub mod realtime;
 pub mod rng;
 pub mod runner;
 pub mod strategy;
@@ -99,6 +105,11 @@ pub use attention::{normalize_matrix, reduce_capture, Attention, CaptureShape};
 pub use error::{HorizonError, WeightLocation};
 pub use metrics::Smoothness;
 pub use quantile::quantile_linear;
+pub use realtime::{
+    delay_aware_switch, ActionSource, AsyncRunner, DelayEstimator, IgnoreGuide, Overlap,
+    RealtimeChunkRecord, RealtimeConfig, RealtimeError, RealtimePolicy, RealtimeRecord, Remainder,
+    StartError, SwitchPlan, TickOutput, Trigger,
+};
 pub use runner::{ChunkPolicy, ChunkRecord, ChunkRunner, RolloutRecord, RunnerError};
 pub use strategy::{
     ActionTrigger, AutoHorizon, ChunkRequest, Decision, HorizonStrategy, ParseStrategyError,
