@@ -16,7 +16,8 @@ get_timestep_embedding and lerobot's SinusoidalPositionalEncoding), which comput
 whatever the model's dtype, are computed in float64 too; nothing else is changed.
 
 Writes (F64): vl_features, velocities (all steps), actions, self_attention, cross_attention (at
-capture_steps, the reference's layout), capture_steps (I64). Prints max |Δ| of the reference,
+capture_steps, the reference's layout), capture_steps (I64); its metadata `max_abs_diff` has the
+max |Δ| below, per step too for the velocities and the attention. Prints max |Δ| of the reference,
 and of this script's own float32 run (a check that the head alone reproduces the full model's
 reference), against float64. About 13 GB of RAM at peak (the f32 and the f64 copy of ~1 B
 parameters): run it under the big-memory lock.
@@ -174,6 +175,10 @@ def main(argv=None) -> int:
         d_own = float((r32[k].double() - truth).abs().max())
         d_same = float((r32[k] - ref[k]).abs().max())
         rows[k] = {"reference_f32_vs_f64": d_ref, "script_f32_vs_f64": d_own, "script_f32_vs_reference": d_same}
+        if k in ("velocities", "self_attention", "cross_attention"):
+            # Axis 0 is the step (velocities: every step; attention: capture_steps).
+            rows[k]["reference_f32_vs_f64_per_step"] = [
+                float((ref[k][i].double() - truth[i]).abs().max()) for i in range(truth.shape[0])]
         print(f"{k:<16} {d_ref:>24.3e} {d_own:>18.3e} {d_same:>18.3e} {float(truth.abs().max()):>10.3e}")
 
     out = {k: r64[k] for k in keys}

@@ -3,6 +3,14 @@
 
     GROOT_PY=/work/venv/groot/bin/python   (tools/reference/groot/setup.sh makes it)
     $GROOT_PY tools/reference/groot/make_groot_fixture.py --out tests/fixtures/groot_tiny
+    $GROOT_PY tools/reference/groot/make_groot_fixture.py --out tests/fixtures/groot_small_alt --f64 \
+        --dit-layers 3 --future-tokens 5 --select-layer 5 --cross-qk-scale 5
+
+The options change sizes (--dit-layers, --future-tokens, --select-layer), scale the DiT
+cross-attention's q/k after the draw (--cross-qk-scale: scores × scale², a nearly one-hot softmax
+over the VL tokens) and add lerobot's action head in float64 (--f64: reference_f64.safetensors and
+the measured max |lerobot f32 − f64| in meta.json, by action_head_f64.py). Without them the output
+is groot_tiny's, as before.
 
 Writes, under --out:
   isaac/      the checkpoint as Isaac-GR00T stores it: GR00TN15.save_pretrained's config.json and
@@ -72,6 +80,7 @@ STATE_DIM, ACTION_DIM, HORIZON = 12, 6, 16
 EMBODIMENTS = 4
 EMBODIMENT_TAG = "so100"  # lerobot maps it to id 2 of the 4
 DIT = dict(num_attention_heads=4, attention_head_dim=8, num_layers=4, output_dim=48)
+FUTURE_TOKENS = 32  # action_head_cfg.num_target_vision_tokens (N1.5: 32)
 VL_ATTN = dict(num_attention_heads=2, attention_head_dim=32, num_layers=2)
 
 # Robot-side sizes for the processor path: 2 cameras of 64×80, 5 state and 4 action dimensions.
@@ -324,7 +333,7 @@ def groot_config_dict(eagle_config: dict) -> dict:
             "noise_beta_beta": 1.0,
             "noise_s": 0.999,
             "num_inference_timesteps": 4,
-            "num_target_vision_tokens": 32,
+            "num_target_vision_tokens": FUTURE_TOKENS,
             "num_timestep_buckets": 1000,
             "tune_diffusion_model": True,
             "tune_projector": True,
@@ -374,6 +383,27 @@ def randomize_(model: torch.nn.Module, seed: int, qk_gain: float, other_qk_gain:
             kind = "matrix"
         stats[kind] = stats.get(kind, 0) + 1
     return stats
+
+
+@torch.no_grad()
+def scale_cross_attention_(model: torch.nn.Module, scale: float) -> list[str]:
+    """Multiplies the DiT cross-attention blocks' to_q and to_k (weight and bias) by `scale`, after
+    randomize_ drew them (so every other parameter is the draw of the unscaled model): each score
+    q·k over the VL tokens becomes exactly scale² times what it was, and the softmax over them
+    saturates towards one-hot. Returns the names scaled."""
+    names = []
+    if scale == 1.0:
+        return names
+    for i, block in enumerate(model.action_head.model.transformer_blocks):
+        attn = block.attn1
+        if not attn.is_cross_attention:
+            continue
+        for proj in ("to_q", "to_k"):
+            for leaf, p in getattr(attn, proj).named_parameters():
+                p.mul_(scale)
+                names.append(f"action_head.model.transformer_blocks.{i}.attn1.{proj}.{leaf}")
+    assert names, "no cross-attention block"
+    return names
 
 
 def build_model(eagle_config: dict, out_dir: Path):
@@ -574,13 +604,56 @@ def save_lerobot(model, policy_config, out: Path) -> None:
     policy.save_pretrained(str(out))
 
 
+def run_f64(out: Path) -> dict:
+    """action_head_f64.py (another process: it imports this module afresh) on the fixture just
+    written: lerobot's action head from isaac/, in float32 and in float64, on reference.safetensors'
+    backbone features, state, embodiment and noise. Writes reference_f64.safetensors; returns its
+    measured max |Δ| (the script's own float32 run must reproduce the reference exactly)."""
+    import subprocess
+
+    from safetensors import safe_open
+
+    path = out / "reference_f64.safetensors"
+    subprocess.run([sys.executable, str(Path(__file__).resolve().parent / "action_head_f64.py"),
+                    "--dir", str(out / "isaac"), "--reference", str(out / "reference.safetensors"),
+                    "--out", str(path)], check=True)
+    with safe_open(str(path), framework="pt") as f:
+        rows = json.loads(f.metadata()["max_abs_diff"])
+    for k, row in rows.items():
+        assert row["script_f32_vs_reference"] == 0.0, (k, row)
+    return {
+        "file": path.name,
+        "what": "lerobot's FlowmatchingActionHead.get_action in float64 (tools/reference/groot/action_head_f64.py) "
+                "on reference.safetensors' backbone_features, state, embodiment_id, noise; its float32 run "
+                "reproduces reference.safetensors exactly",
+        "max_abs_lerobot_f32_vs_f64": {k: row["reference_f32_vs_f64"] for k, row in rows.items()},
+        "max_abs_lerobot_f32_vs_f64_per_step": {
+            k: row["reference_f32_vs_f64_per_step"] for k, row in rows.items() if "reference_f32_vs_f64_per_step" in row},
+    }
+
+
 def main(argv=None) -> int:
+    global SELECT_LAYER, FUTURE_TOKENS, DIT
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--qk-gain", type=float, default=2.0, help="gain of the DiT's q/k projections")
     ap.add_argument("--other-qk-gain", type=float, default=1.0, help="gain of every other q/k projection")
+    ap.add_argument("--dit-layers", type=int, default=DIT["num_layers"],
+                    help="DiT blocks (diffusion_model_cfg.num_layers; even ones cross-attend)")
+    ap.add_argument("--future-tokens", type=int, default=FUTURE_TOKENS,
+                    help="action_head_cfg.num_target_vision_tokens")
+    ap.add_argument("--select-layer", type=int, default=SELECT_LAYER,
+                    help="backbone_cfg.select_layer: language-model layers kept (of %d)" % TEXT["num_hidden_layers"])
+    ap.add_argument("--cross-qk-scale", type=float, default=1.0,
+                    help="multiplies the DiT cross-attention blocks' to_q/to_k (weight and bias) after the "
+                         "draw: scores over the VL tokens × scale², towards a one-hot softmax")
+    ap.add_argument("--f64", action="store_true",
+                    help="also run action_head_f64.py on the fixture: reference_f64.safetensors and the "
+                         "measured |lerobot f32 - f64| in meta.json")
     args = ap.parse_args(argv)
+    SELECT_LAYER, FUTURE_TOKENS = args.select_layer, args.future_tokens
+    DIT = {**DIT, "num_layers": args.dit_layers}
     torch.manual_seed(args.seed)
     torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
 
@@ -598,6 +671,7 @@ def main(argv=None) -> int:
     # 2. The model through lerobot's classes, every weight random.
     model = build_model(eagle_config, out)
     stats = randomize_(model, args.seed, args.qk_gain, args.other_qk_gain)
+    scaled = scale_cross_attention_(model, args.cross_qk_scale)
 
     # 3. Both checkpoint layouts; the reference runs on weights read back from the Isaac one.
     save_isaac(model, out / "isaac")
@@ -698,11 +772,18 @@ def main(argv=None) -> int:
 
     import importlib.metadata as md
 
-    sa = self_attention
+    sa, ca = self_attention, cross_attention
+    # Each (step, head, query) row's largest probability: how close to one-hot the softmax is.
+    ca_row_max = ca.amax(dim=-1)  # (steps, blocks, heads, queries)
     meta = {
         "seed": args.seed,
         "qk_gain": args.qk_gain,
         "other_qk_gain": args.other_qk_gain,
+        "dit_layers": args.dit_layers,
+        "future_tokens": args.future_tokens,
+        "select_layer": args.select_layer,
+        "cross_qk_scale": args.cross_qk_scale,
+        "cross_qk_scaled": scaled,
         "command": " ".join([Path(sys.argv[0]).name] + (argv if argv is not None else sys.argv[1:])),
         "versions": {p: md.version(p) for p in ["lerobot", "torch", "transformers", "diffusers"]},
         "task": TASK,
@@ -712,12 +793,22 @@ def main(argv=None) -> int:
         "randomized": stats,
         "shapes": {k: list(v.shape) for k, v in ref.items()},
         "self_attention_max_weight_per_block": [float(sa[:, b].max()) for b in range(sa.shape[1])],
+        "cross_attention_max_weight_per_block": [float(ca[:, b].max()) for b in range(ca.shape[1])],
+        "cross_attention_row_max_per_block": [
+            {"min": float(ca_row_max[:, b].min()), "median": float(ca_row_max[:, b].median()),
+             "rows_above_0.99": float((ca_row_max[:, b] > 0.99).double().mean())}
+            for b in range(ca.shape[1])],
         "self_attention_blocks": self_blocks,
         "cross_attention_blocks": cross_blocks,
     }
+    if args.f64:
+        meta["f64_reference"] = run_f64(out)
     (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     shutil.rmtree(CACHE, ignore_errors=True)
-    print(json.dumps({k: meta[k] for k in ["shapes", "self_attention_max_weight_per_block"]}, indent=1))
+    print(json.dumps({k: meta[k] for k in ["shapes", "self_attention_max_weight_per_block",
+                                           "cross_attention_max_weight_per_block",
+                                           "cross_attention_row_max_per_block"]
+                      + (["f64_reference"] if args.f64 else [])}, indent=1))
     print("actions[0, :3]:", actions[0, :3])
     return 0
 
