@@ -1,69 +1,95 @@
-//! The committed tiny GR00T fixture (tools/reference/groot/make_groot_fixture.py) and helpers.
+//! The committed GR00T fixtures (tools/reference/groot/make_groot_fixture.py) and helpers.
+//! `fixture()`, `reference()` and `load()` are the tiny one (`groot_tiny`); the `_in` / `_from`
+//! forms take any fixture directory (`fixture_dir("groot_small_alt")`).
 #![allow(dead_code)]
 
 use std::collections::HashMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
 use safetensors::{Dtype, SafeTensors};
+use vla_core::Precision;
 use vla_groot::{Groot, GrootInputs};
-use vla_policy::Precision;
+
+/// `tests/fixtures/NAME`.
+pub fn fixture_dir(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures")
+        .join(name)
+}
 
 pub fn fixture() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/groot_tiny")
+    fixture_dir("groot_tiny")
 }
 
 pub fn eagle_config() -> PathBuf {
     fixture().join("eagle/config.json")
 }
 
-/// One reference tensor: its shape and values (f32, or integers widened to f64 … as f32 / i64).
+/// One reference tensor: its shape and values (F32 in `f32`, F64 in `f64`, I64 and U8 in `i64`;
+/// the other vectors empty).
 pub struct Array {
     pub shape: Vec<usize>,
     pub f32: Vec<f32>,
+    pub f64: Vec<f64>,
     pub i64: Vec<i64>,
 }
 
 pub fn reference() -> HashMap<String, Array> {
-    let bytes = std::fs::read(fixture().join("reference.safetensors")).unwrap();
+    read_tensors(&fixture().join("reference.safetensors"))
+}
+
+/// Every tensor of a safetensors file (F32, F64, I64 or U8).
+pub fn read_tensors(path: &Path) -> HashMap<String, Array> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let st = SafeTensors::deserialize(&bytes).unwrap();
     st.tensors()
         .into_iter()
         .map(|(name, view)| {
             let data = view.data();
-            let (f32s, i64s) = match view.dtype() {
-                Dtype::F32 => (
-                    data.chunks_exact(4)
-                        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
-                        .collect(),
-                    Vec::new(),
-                ),
-                Dtype::I64 => (
-                    Vec::new(),
-                    data.chunks_exact(8)
-                        .map(|b| i64::from_le_bytes(b.try_into().unwrap()))
-                        .collect(),
-                ),
-                Dtype::U8 => (Vec::new(), data.iter().map(|&b| b as i64).collect()),
-                other => panic!("{name}: unexpected dtype {other:?}"),
+            let mut array = Array {
+                shape: view.shape().to_vec(),
+                f32: Vec::new(),
+                f64: Vec::new(),
+                i64: Vec::new(),
             };
-            (
-                name,
-                Array {
-                    shape: view.shape().to_vec(),
-                    f32: f32s,
-                    i64: i64s,
-                },
-            )
+            match view.dtype() {
+                Dtype::F32 => {
+                    array.f32 = data
+                        .chunks_exact(4)
+                        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+                        .collect()
+                }
+                Dtype::F64 => {
+                    array.f64 = data
+                        .chunks_exact(8)
+                        .map(|b| f64::from_le_bytes(b.try_into().unwrap()))
+                        .collect()
+                }
+                Dtype::I64 => {
+                    array.i64 = data
+                        .chunks_exact(8)
+                        .map(|b| i64::from_le_bytes(b.try_into().unwrap()))
+                        .collect()
+                }
+                Dtype::U8 => array.i64 = data.iter().map(|&b| b as i64).collect(),
+                other => panic!("{}: {name}: unexpected dtype {other:?}", path.display()),
+            }
+            (name, array)
         })
         .collect()
 }
 
 pub fn load(dir: &str) -> Groot {
+    load_from(&fixture(), dir, Precision::F32)
+}
+
+/// A fixture's `layout` (`isaac` or `lerobot`) with the fixture's own Eagle config.
+pub fn load_from(fixture: &Path, layout: &str, precision: Precision) -> Groot {
     Groot::load(
-        &fixture().join(dir),
-        Some(&eagle_config()),
-        Precision::F32,
+        &fixture.join(layout),
+        Some(&fixture.join("eagle/config.json")),
+        precision,
         &Device::Cpu,
     )
     .unwrap()
@@ -94,10 +120,36 @@ pub fn values(t: &Tensor) -> Vec<f32> {
     t.flatten_all().unwrap().to_vec1().unwrap()
 }
 
+/// max |a − b| in f64 (both sides widened exactly). Panics when the lengths differ or when a
+/// value on either side is NaN or infinite: a fold with `max` would drop a NaN (`max(x, NaN)`
+/// is `x`), so the check is explicit.
+pub fn max_abs_diff<A: Copy + Into<f64>, B: Copy + Into<f64>>(what: &str, a: &[A], b: &[B]) -> f64 {
+    try_max_abs_diff(a, b).unwrap_or_else(|e| panic!("{what}: {e}"))
+}
+
+/// [`max_abs_diff`], the failures as errors.
+pub fn try_max_abs_diff<A: Copy + Into<f64>, B: Copy + Into<f64>>(
+    a: &[A],
+    b: &[B],
+) -> Result<f64, String> {
+    if a.len() != b.len() {
+        return Err(format!("lengths differ: {} and {}", a.len(), b.len()));
+    }
+    let mut max = 0.0f64;
+    for (i, (&x, &y)) in a.iter().zip(b).enumerate() {
+        let (x, y): (f64, f64) = (x.into(), y.into());
+        if !(x.is_finite() && y.is_finite()) {
+            return Err(format!("element {i} is not finite ({x} and {y})"));
+        }
+        let d = (x - y).abs();
+        if d > max {
+            max = d;
+        }
+    }
+    Ok(max)
+}
+
+/// [`max_abs_diff`] of two f32 slices, as f32.
 pub fn max_diff(got: &[f32], want: &[f32]) -> f32 {
-    assert_eq!(got.len(), want.len(), "lengths differ");
-    got.iter()
-        .zip(want)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f32::max)
+    max_abs_diff("max_diff", got, want) as f32
 }
