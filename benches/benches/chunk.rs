@@ -12,7 +12,8 @@ use std::path::PathBuf;
 
 use candle_core::Device;
 use vla_benches::{report, runs, time_ms};
-use vla_policy::{Pi05, Precision, RawInputs, SampleOptions, StepSelection};
+use vla_core::{Precision, SampleOptions, StepSelection};
+use vla_pi05::{Pi05, RawInputs};
 
 fn main() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");

@@ -19,7 +19,7 @@ use autohorizon::alg::{autohorizon_from_capture, AutoHorizonConfig};
 use autohorizon::attention::CaptureShape;
 use candle_core::Device;
 use serde_json::{json, Value};
-use vla_policy::{Precision, SampleOptions, StepSelection};
+use vla_core::{Precision, SampleOptions, StepSelection};
 use vla_robot::{Model, ModelInputs, ModelSample};
 
 use crate::model_source;
@@ -266,7 +266,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let inputs = raw.inputs;
     let noise = match raw.noise {
         Some(noise) => noise.narrow(0, 0, 1)?,
-        None => vla_policy::noise::standard_normal(
+        None => vla_core::noise::standard_normal(
             0,
             (1, model.chunk_size(), model.action_width()),
             &device,
@@ -312,7 +312,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if args.json {
         let out = json!({
             "model": dir.display().to_string(),
-            "family": model.family().name(),
+            "family": model.family(),
             "inputs": args.inputs.display().to_string(),
             "precision": format!("{:?}", args.precision).to_lowercase(),
             "device": args.device,
@@ -363,7 +363,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     println!(
         "vla bench · {} ({}) · {:?} · kernel {} (many rows: {}; action expert: {}) · {} threads · {} runs (+{} warm-up)",
         dir.display(),
-        model.family().name(),
+        model.family(),
         args.precision,
         kernel,
         many_rows_kernel,

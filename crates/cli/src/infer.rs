@@ -8,10 +8,9 @@ use anyhow::{bail, Context, Result};
 use autohorizon::alg::AutoHorizonConfig;
 use autohorizon::strategy::{ChunkRequest, HorizonStrategy, PredictedChunk, Strategy};
 use candle_core::{Device, Tensor};
-use vla_policy::{AttentionCapture, SampleOptions};
+use vla_core::{AttentionCapture, SampleOptions};
 use vla_robot::{
-    strategy_chunk, Intervention, Model, Observation, PolicySpec, Precision, RobotPolicy,
-    StepSelection,
+    strategy_chunk, Intervention, Model, Observation, Precision, RobotPolicy, StepSelection,
 };
 
 use crate::checkpoint_args::CheckpointArgs;
@@ -219,7 +218,7 @@ fn noise_for(
         }
         None => given,
     };
-    let seeded = vla_policy::noise::standard_normal(args.seed, (samples, chunk, dim), &device)?;
+    let seeded = vla_core::noise::standard_normal(args.seed, (samples, chunk, dim), &device)?;
     Ok(match given {
         None => seeded,
         Some(given) if given.dims()[0] >= samples => given.narrow(0, 0, samples)?,
@@ -280,7 +279,7 @@ fn infer_raw(
         .map(<[f32]>::to_vec)
         .collect();
     let predicted = strategy_chunk(rows, dim, sample.attention.as_ref(), request)?;
-    let (cameras, context) = key_names(&model, None);
+    let (cameras, context) = model.context_keys();
     Ok(Outcome {
         chunk: predicted,
         capture: sample.attention,
@@ -294,33 +293,6 @@ fn infer_raw(
         cameras,
         context,
     })
-}
-
-/// What the attention picture calls the key blocks before the token slots, and its title for
-/// them: π0.5's cameras (short names; from the checkpoint's config without a policy), GR00T's
-/// state and future tokens.
-fn key_names(model: &Model, spec: Option<&PolicySpec>) -> (Vec<String>, &'static str) {
-    match (model, spec) {
-        (Model::Groot(_), _) => (
-            vec!["state".into(), "future tokens".into()],
-            "state | future tokens",
-        ),
-        (Model::Pi05(_), Some(spec)) => (
-            spec.cameras
-                .iter()
-                .map(|c| c.short_name().to_string())
-                .collect(),
-            "vision | language",
-        ),
-        (Model::Pi05(m), None) => (
-            m.config()
-                .cameras
-                .iter()
-                .map(|c| c.short_name().to_string())
-                .collect(),
-            "vision | language",
-        ),
-    }
 }
 
 fn infer_observation(
@@ -394,7 +366,7 @@ fn infer_observation(
     )?;
     let mut warnings = policy.load_warnings().to_vec();
     warnings.extend(chunk.warnings);
-    let (cameras, context) = key_names(policy.model(), Some(policy.spec()));
+    let (cameras, context) = policy.model().context_keys();
     Ok(Outcome {
         chunk: predicted,
         capture: chunk.attention,

@@ -39,7 +39,7 @@ enum Command {
 
 impl Command {
     /// The precision the command runs the model in, if it runs one.
-    fn precision(&self) -> Option<vla_policy::Precision> {
+    fn precision(&self) -> Option<vla_core::Precision> {
         match self {
             Command::Infer(args) => Some(args.precision),
             Command::Serve(args) => Some(args.precision),
@@ -62,11 +62,11 @@ fn main() -> ExitCode {
     if let Some(warning) = cli
         .command
         .precision()
-        .and_then(|p| p.slowdown_warning(vla_policy::cpu_level()))
+        .and_then(|p| p.slowdown_warning(vla_core::cpu_level()))
     {
         eprintln!("warning: {warning}");
     }
-    vla_policy::retain_freed_buffers();
+    vla_core::retain_freed_buffers();
     let result = match cli.command {
         Command::Infer(args) => infer::run(args),
         Command::Horizon(args) => horizon::run(args),

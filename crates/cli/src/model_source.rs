@@ -19,6 +19,7 @@
 use std::fs::File;
 use std::io::{IsTerminal, Read};
 use std::path::{Path, PathBuf};
+use vla_text::one_line;
 
 use anyhow::{bail, Result};
 use hf_hub::api::sync::ApiBuilder;
@@ -246,10 +247,6 @@ fn resolve_hub(repo_id: &str, cache_dir: &Path, contents: Contents) -> Result<Pa
         bail!("{repo_id}: the hub repository lacks {missing}, so it is not a complete {noun}");
     }
     Ok(snapshot)
-}
-
-fn one_line(s: &str) -> String {
-    s.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
 /// Bytes above which reading the weights gets a progress bar.

@@ -2,6 +2,7 @@
 //! f64, C order, any rank.
 
 use std::path::Path;
+use vla_text::escape_controls;
 
 use anyhow::{bail, Context, Result};
 
@@ -84,14 +85,4 @@ fn parse(bytes: &[u8]) -> Result<NpyArray> {
             .collect()
     };
     Ok(NpyArray { shape, data })
-}
-
-/// The file's text with control characters escaped, to stay on the one `error:` line.
-fn escape_controls(text: &str) -> String {
-    text.chars()
-        .map(|c| match c.is_control() {
-            true => c.escape_default().to_string(),
-            false => c.to_string(),
-        })
-        .collect()
 }

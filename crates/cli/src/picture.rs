@@ -13,7 +13,7 @@ use std::ops::Range;
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use vla_policy::AttentionCapture;
+use vla_core::AttentionCapture;
 
 use crate::output::write_atomically;
 
@@ -410,7 +410,7 @@ fn glyph(ch: char) -> [u8; 5] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use vla_policy::KeyLayout;
+    use vla_core::KeyLayout;
 
     #[test]
     fn renders_a_png_for_a_small_capture() {

@@ -29,8 +29,8 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use safetensors::{Dtype, SafeTensors};
+use vla_core::{Precision, StepSelection};
 use vla_groot::{Groot, GrootInputs};
-use vla_policy::{Precision, StepSelection};
 
 struct Array {
     shape: Vec<usize>,

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use candle_core::{DType, Tensor};
 use vla_backbone::AttentionObserver;
-use vla_policy::{AttentionCapture, KeyLayout};
+use vla_core::{AttentionCapture, KeyLayout};
 
 /// Captured weights of batch row 0.
 #[derive(Debug, Clone, PartialEq)]

@@ -12,7 +12,7 @@ use std::path::Path;
 
 use serde::Deserialize;
 use vla_backbone::SiglipConfig;
-use vla_policy::CheckpointError;
+use vla_core::CheckpointError;
 
 fn yes() -> bool {
     true

@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
-use vla_policy::{read_input_file, Result, TensorFile};
+use vla_core::{read_input_file, Result, TensorFile};
 
 use crate::model::GrootInputs;
 

@@ -19,9 +19,12 @@ pub mod dit;
 pub mod eagle;
 pub mod inputs;
 pub mod model;
+pub mod network;
+pub mod processor;
 pub mod qwen3;
 
 pub use capture::GrootCapture;
 pub use config::{EagleConfig, GrootConfig};
 pub use inputs::GrootRawInputs;
 pub use model::{Encoded, Groot, GrootInputs, GrootSample, GROOT_NAMES};
+pub use network::FAMILY;

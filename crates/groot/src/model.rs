@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 
 use candle_core::{DType, Device, Tensor};
 use vla_backbone::AttentionObserver;
-use vla_policy::checkpoint::{require_dir, NameScheme, Weights};
-use vla_policy::{
+use vla_core::weights::{require_dir, NameScheme, Weights};
+use vla_core::{
     integrate, CheckpointError, PolicyError, Precision, Result, StepSelection, VelocityField,
 };
 

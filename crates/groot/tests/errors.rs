@@ -6,8 +6,8 @@ use std::path::Path;
 
 use candle_core::{Device, Tensor};
 use common::{eagle_config, fixture, inputs, load, noise, reference};
+use vla_core::{PolicyError, Precision, StepSelection};
 use vla_groot::Groot;
-use vla_policy::{PolicyError, Precision, StepSelection};
 
 fn open(dir: &Path) -> Result<Groot, PolicyError> {
     Groot::load(dir, Some(&eagle_config()), Precision::F32, &Device::Cpu)

@@ -6,8 +6,8 @@ mod common;
 
 use candle_core::{Device, Tensor};
 use common::{fixture, load, max_diff, noise, reference, values};
+use vla_core::StepSelection;
 use vla_groot::GrootInputs;
-use vla_policy::StepSelection;
 use vla_preprocess::eagle::{eagle_pixel_values, groot_min_max, EagleTokenizer};
 use vla_preprocess::RgbImage;
 

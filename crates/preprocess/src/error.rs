@@ -4,6 +4,8 @@
 
 use std::path::PathBuf;
 
+use vla_text::escape_controls;
+
 #[derive(Debug, thiserror::Error)]
 pub enum PreprocessError {
     #[error("cannot read image {path}: {reason}")]
@@ -95,15 +97,4 @@ impl std::fmt::Display for Warning {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(&self.0)
     }
-}
-
-/// Text taken from a file (JSON keys and values a parser quotes) on one line: a newline in a
-/// key would otherwise split the message, which goes to logs and websocket replies.
-pub(crate) fn escape_controls(text: &str) -> String {
-    text.chars()
-        .map(|c| match c.is_control() {
-            true => c.escape_default().to_string(),
-            false => c.to_string(),
-        })
-        .collect()
 }

@@ -35,7 +35,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     )?;
     println!(
         "{} policy, cameras {:?}",
-        policy.model().family().name(),
+        policy.model().family(),
         policy.camera_names()
     );
     // π0.5 masks a camera it is not given; GR00T needs a frame from every camera.

@@ -5,7 +5,7 @@
 
 use autohorizon::attention::{Attention, CaptureShape};
 use autohorizon::strategy::{ChunkRequest, PredictedChunk};
-use vla_policy::{AttentionCapture, PolicyError};
+use vla_core::{AttentionCapture, PolicyError};
 
 /// The chunk `request` asked for: `samples` are the sampled chunks (chunk × action_dim each,
 /// at least one), `capture` the attention recorded while sampling them.

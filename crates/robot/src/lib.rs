@@ -17,21 +17,22 @@
 
 pub mod chunk;
 pub mod family;
-mod groot;
 pub mod openpi;
-mod pi05;
 pub mod policy;
-pub mod preprocessing;
 
 pub use chunk::{horizon_attention, mean_of_samples, strategy_chunk};
-pub use family::{Encoded, Family, Model, ModelInputs, ModelSample, RawModelInputs};
+pub use family::{family_of, Model, FAMILIES};
 pub use openpi::{model_name, OpenpiPolicy};
 pub use policy::{RobotChunk, RobotPolicy};
-pub use preprocessing::{LoadOptions, Observation, PolicySpec, TOKENIZER_FILES};
+pub use vla_core::family::{
+    Encoded, Family, LoadOptions, ModelInputs, ModelSample, Network, Observation, PolicySpec,
+    RawModelInputs,
+};
+pub use vla_pi05::TOKENIZER_FILES;
 
 pub use autohorizon::runner::{ChunkPolicy, ChunkRunner};
 pub use autohorizon::strategy::{ChunkRequest, HorizonStrategy, PredictedChunk, Strategy};
-pub use vla_policy::{
+pub use vla_core::{
     cpu_level, retain_freed_buffers, AttentionCapture, CpuLevel, Device, Intervention, PolicyError,
     Precision, StepSelection,
 };

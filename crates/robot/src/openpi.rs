@@ -23,7 +23,7 @@ use std::time::Instant;
 
 use autohorizon::runner::ChunkPolicy;
 use autohorizon::strategy::{ChunkRequest, HorizonStrategy, Strategy};
-use vla_policy::PolicyError;
+use vla_core::PolicyError;
 use vla_preprocess::RgbImage;
 use vla_server::codec::DKind;
 use vla_server::{
@@ -32,7 +32,7 @@ use vla_server::{
 };
 
 use crate::policy::RobotPolicy;
-use crate::preprocessing::Observation;
+use vla_core::family::Observation;
 
 /// The checkpoint directory's name, skipping lerobot's generic ones
 /// (`…/tiny_f32_1cam/checkpoint`, `…/checkpoints/last/pretrained_model`).

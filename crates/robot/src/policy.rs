@@ -1,6 +1,6 @@
 //! From what a robot has — camera frames, an instruction, its joint state — to the actions it
 //! executes, for every model family: the family's own preprocessing and normalisation
-//! ([`FamilyPolicy`]: `pi05.rs`, `groot.rs`) around its network, and — written once here —
+//! ([`FamilyPolicy`], in each family's crate) around its network, and — written once here —
 //! the noise seeds, the capture a strategy asks for, the samples and their mean, behind
 //! autohorizon's [`ChunkPolicy`] so a controller can drive it with a [`ChunkRunner`].
 //!
@@ -11,16 +11,14 @@ use std::path::Path;
 use autohorizon::runner::ChunkPolicy;
 use autohorizon::strategy::{ChunkRequest, PredictedChunk};
 use candle_core::{Device, Tensor};
-use vla_policy::noise::standard_normal;
-use vla_policy::{
+use vla_core::noise::standard_normal;
+use vla_core::{
     AttentionCapture, Intervention, PolicyError, Precision, SampleOptions, StepSelection,
 };
 
 use crate::chunk::{mean_of_samples, strategy_chunk};
-use crate::family::{Family, Model, ModelInputs};
-use crate::groot::GrootPolicy;
-use crate::pi05::Pi05Policy;
-use crate::preprocessing::{FamilyPolicy, LoadOptions, Observation, PolicySpec};
+use crate::family::family_of;
+use vla_core::family::{FamilyPolicy, LoadOptions, ModelInputs, Network, Observation, PolicySpec};
 
 type Result<T> = std::result::Result<T, PolicyError>;
 
@@ -80,16 +78,8 @@ impl RobotPolicy {
         precision: Precision,
         device: &Device,
     ) -> Result<Self> {
-        let (family, load_warnings): (Box<dyn FamilyPolicy>, _) = match Family::of_checkpoint(dir) {
-            Family::Pi05 => {
-                let (policy, warnings) = Pi05Policy::load(dir, options, precision, device)?;
-                (Box::new(policy), warnings)
-            }
-            Family::Groot => {
-                let (policy, warnings) = GrootPolicy::load(dir, options, precision, device)?;
-                (Box::new(policy), warnings)
-            }
-        };
+        let (family, load_warnings) =
+            (family_of(dir)?.load_policy)(dir, options, precision, device)?;
         Ok(Self {
             family,
             next_seed: 0,
@@ -100,8 +90,8 @@ impl RobotPolicy {
     }
 
     /// The network, for what is not about the robot (encode passes, its family).
-    pub fn model(&self) -> &Model {
-        self.family.model()
+    pub fn model(&self) -> &dyn Network {
+        self.family.network()
     }
 
     /// What the policy takes and gives.
@@ -147,7 +137,7 @@ impl RobotPolicy {
     ) -> Result<RobotChunk> {
         let (inputs, warnings) = self.family.prepare(observation)?;
         let spec = self.family.spec();
-        let model = self.family.model();
+        let model = self.family.network();
         let samples = request.samples.max(1);
         let noise = match noise {
             Some(noise) => noise,

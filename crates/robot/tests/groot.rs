@@ -9,8 +9,8 @@ use std::path::{Path, PathBuf};
 
 use candle_core::Tensor;
 use vla_robot::{
-    ChunkRequest, ChunkRunner, Device, Family, LoadOptions, Observation, Precision, RgbImage,
-    RobotPolicy, Strategy,
+    ChunkRequest, ChunkRunner, Device, LoadOptions, Observation, Precision, RgbImage, RobotPolicy,
+    Strategy,
 };
 
 fn fixture() -> PathBuf {
@@ -60,7 +60,7 @@ fn observation(reference: &HashMap<String, Tensor>) -> Observation {
 fn frames_task_and_state_give_lerobots_actions_in_the_robots_units() {
     let reference = reference();
     let mut policy = load();
-    assert_eq!(policy.model().family(), Family::Groot);
+    assert_eq!(policy.model().family(), vla_groot::FAMILY.name);
     assert!(
         policy.load_warnings().is_empty(),
         "{:?}",

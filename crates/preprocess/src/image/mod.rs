@@ -12,6 +12,7 @@
 mod torch;
 
 use std::path::Path;
+use vla_text::one_line;
 
 pub use torch::torch_resize_with_pad;
 
@@ -120,12 +121,6 @@ pub fn decode_image(bytes: &[u8]) -> Result<RgbImage> {
     let reader = ::image::ImageReader::new(std::io::Cursor::new(bytes));
     let img = decode_within_limit(reader).map_err(PreprocessError::UndecodableImage)?;
     Ok(from_dynamic(img))
-}
-
-/// A decoder's message on one line: the JPEG decoder's I/O errors end in a newline, and these
-/// messages go to operator logs and websocket replies, which are one line per error.
-fn one_line(reason: &str) -> String {
-    reason.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
 // ---- Pillow Resample.c port ------------------------------------------------

@@ -24,10 +24,11 @@ mod vocab;
 use std::collections::HashMap;
 use std::path::Path;
 
-use crate::error::{escape_controls, PreprocessError, Result};
+use crate::error::{PreprocessError, Result};
 pub use error::SpmError;
 use normalizer::Normalizer;
 use proto::PieceType;
+use vla_text::escape_controls;
 use vocab::{UserSymbols, Vocab};
 
 enum Kind {

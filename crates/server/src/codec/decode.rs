@@ -1,6 +1,7 @@
 //! The msgpack-numpy decoder.
 
 use rmp::Marker;
+use vla_text::escape_controls;
 
 use crate::codec::value::{DType, NdArray, NpScalar, Value};
 
@@ -289,14 +290,4 @@ fn numpy_from_map(mut entries: Vec<(String, Value)>) -> Result<Value, DecodeErro
         dtype,
         value: Box::new(value),
     }))
-}
-
-/// A peer's text with control characters escaped (quotes kept as they are): reasons are one line.
-pub(crate) fn escape_controls(text: &str) -> String {
-    text.chars()
-        .map(|c| match c.is_control() {
-            true => c.escape_default().to_string(),
-            false => c.to_string(),
-        })
-        .collect()
 }

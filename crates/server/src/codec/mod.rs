@@ -17,10 +17,10 @@ mod decode;
 mod encode;
 mod value;
 
-pub(crate) use decode::escape_controls;
 pub use decode::{decode, DecodeError, MAX_DEPTH};
 pub use encode::{encode, EncodeError};
 pub use value::{DKind, DType, NdArray, NpScalar, Value};
+pub(crate) use vla_text::escape_controls;
 
 #[cfg(test)]
 mod tests;

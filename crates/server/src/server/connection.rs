@@ -16,23 +16,10 @@ use tungstenite::error::{CapacityError, ProtocolError};
 use tungstenite::protocol::frame::coding::CloseCode;
 use tungstenite::protocol::{CloseFrame, WebSocketConfig};
 use tungstenite::{Message, WebSocket};
+use vla_text::one_line;
 
 fn is_timeout(e: &tungstenite::Error) -> bool {
     matches!(e, tungstenite::Error::Io(io) if matches!(io.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut))
-}
-
-/// Make a reason a single line of bounded length.
-fn one_line(reason: &str) -> String {
-    let mut s: String = reason.split_whitespace().collect::<Vec<_>>().join(" ");
-    if s.len() > 1000 {
-        let mut cut = 1000;
-        while !s.is_char_boundary(cut) {
-            cut -= 1;
-        }
-        s.truncate(cut);
-        s.push('…');
-    }
-    s
 }
 
 type Ws = WebSocket<PrefixedStream>;
@@ -348,7 +335,7 @@ impl Conn {
 
 #[cfg(test)]
 mod tests {
-    use super::one_line;
+    use vla_text::one_line;
 
     #[test]
     fn reasons_become_one_line() {

@@ -6,21 +6,27 @@
 use std::path::{Path, PathBuf};
 
 use candle_core::Tensor;
-use vla_policy::{ModelConfig, Pi05, PolicyError, Precision, PrefixInputs, Producer};
+use vla_core::family::{
+    camera_slot, preprocess_error, FamilyPolicy, LoadOptions, ModelInputs, Network, Observation,
+    PolicySpec,
+};
+use vla_core::{PolicyError, Precision, Result};
 use vla_preprocess::{
     ImagePreprocessor, Normalizer, PromptTokenizer, RelativeActions, ResizeMethod, RgbImage,
 };
 
-use crate::family::{Family, Model, ModelInputs};
-use crate::preprocessing::{
-    camera_slot, preprocess_error, FamilyPolicy, LoadOptions, Observation, PolicySpec,
-    TOKENIZER_FILES,
-};
+use crate::{ModelConfig, Pi05, PrefixInputs, Producer};
 
-type Result<T> = std::result::Result<T, PolicyError>;
+/// Where a checkpoint (or tokenizer) directory may keep its tokenizer, in the order they are
+/// looked for: HF's tokenizer.json, openpi's SentencePiece file, HF's SentencePiece file.
+pub const TOKENIZER_FILES: [&str; 3] = [
+    "tokenizer.json",
+    "paligemma_tokenizer.model",
+    "tokenizer.model",
+];
 
 pub(crate) struct Pi05Policy {
-    model: Model,
+    model: Pi05,
     cfg: ModelConfig,
     spec: PolicySpec,
     tokenizer: PromptTokenizer,
@@ -73,7 +79,7 @@ impl Pi05Policy {
             .unwrap_or(cfg.max_action_dim)
             .min(cfg.max_action_dim);
         let spec = PolicySpec {
-            family: Family::Pi05,
+            family: crate::network::FAMILY.name,
             cameras: cfg.cameras.clone(),
             image_size: cfg.vision.image_size,
             chunk_size: cfg.chunk_size,
@@ -95,14 +101,14 @@ impl Pi05Policy {
             relative_actions,
             spec,
             cfg,
-            model: Model::Pi05(Box::new(model)),
+            model,
         };
         Ok((policy, warnings.into_iter().map(|w| w.0).collect()))
     }
 }
 
 impl FamilyPolicy for Pi05Policy {
-    fn model(&self) -> &Model {
+    fn network(&self) -> &dyn Network {
         &self.model
     }
 
@@ -167,7 +173,7 @@ impl FamilyPolicy for Pi05Policy {
             tokens: tokenized.tokens,
             token_mask: tokenized.mask,
         };
-        Ok((ModelInputs::Pi05(inputs), warnings))
+        Ok((ModelInputs::new(inputs), warnings))
     }
 
     fn to_robot(&self, row: &[f32], observation: &Observation) -> Result<Vec<f32>> {

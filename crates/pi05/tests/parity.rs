@@ -5,7 +5,8 @@ mod common;
 
 use candle_core::Device;
 use common::{fixture, max_abs_diff, reference_f32};
-use vla_policy::{Pi05, Precision, RawInputs, SampleOptions, StepSelection};
+use vla_core::{Precision, SampleOptions, StepSelection};
+use vla_pi05::{Pi05, RawInputs};
 
 const ACTION_TOLERANCE: f32 = 1e-4;
 const ATTENTION_TOLERANCE: f32 = 1e-5;

@@ -16,19 +16,17 @@ use std::path::{Path, PathBuf};
 use candle_core::{Device, Tensor};
 use indexmap::IndexMap;
 use serde::Deserialize;
-use vla_groot::config::embodiment_id;
-use vla_groot::GrootInputs;
-use vla_policy::config::{camera_features, Feature};
-use vla_policy::{CheckpointError, PolicyError, Precision};
+use vla_core::family::{
+    camera_slot, preprocess_error, FamilyPolicy, LoadOptions, ModelInputs, Network, Observation,
+    PolicySpec,
+};
+use vla_core::features::{camera_features, Feature};
+use vla_core::{CheckpointError, PolicyError, Precision, Result};
 use vla_preprocess::eagle::{eagle_pixel_values, EagleTokenizer};
 use vla_preprocess::{GrootProcessor, RgbImage};
 
-use crate::family::{Family, Model, ModelInputs};
-use crate::preprocessing::{
-    camera_slot, preprocess_error, FamilyPolicy, LoadOptions, Observation, PolicySpec,
-};
-
-type Result<T> = std::result::Result<T, PolicyError>;
+use crate::config::embodiment_id;
+use crate::{Groot, GrootInputs};
 
 /// lerobot's default Eagle processor repository (`GrootConfig.tokenizer_assets_repo`).
 const DEFAULT_EAGLE_REPO: &str = "lerobot/eagle2hg-processor-groot-n1p5";
@@ -45,7 +43,7 @@ struct LerobotGrootConfig {
 }
 
 pub(crate) struct GrootPolicy {
-    model: Model,
+    model: Groot,
     spec: PolicySpec,
     tokenizer: EagleTokenizer,
     processor: Option<GrootProcessor>,
@@ -155,7 +153,7 @@ impl GrootPolicy {
             Some(_) => {}
         }
 
-        let model = vla_groot::Groot::load(dir, eagle_config.as_deref(), precision, device)?;
+        let model = Groot::load(dir, eagle_config.as_deref(), precision, device)?;
         let head = &model.config().action_head_cfg;
         let (width, chunk_size, max_state_dim) =
             (head.action_dim, head.action_horizon, head.max_state_dim);
@@ -189,7 +187,7 @@ impl GrootPolicy {
                 .unwrap_or(width),
         };
         let spec = PolicySpec {
-            family: Family::Groot,
+            family: crate::network::FAMILY.name,
             cameras,
             image_size,
             chunk_size,
@@ -200,7 +198,7 @@ impl GrootPolicy {
             every_camera_required: true,
         };
         let policy = Self {
-            model: Model::Groot(Box::new(model)),
+            model,
             spec,
             tokenizer,
             processor,
@@ -213,7 +211,7 @@ impl GrootPolicy {
 }
 
 impl FamilyPolicy for GrootPolicy {
-    fn model(&self) -> &Model {
+    fn network(&self) -> &dyn Network {
         &self.model
     }
 
@@ -277,7 +275,7 @@ impl FamilyPolicy for GrootPolicy {
             state,
             embodiment: self.embodiment,
         };
-        Ok((ModelInputs::Groot(inputs), Vec::new()))
+        Ok((ModelInputs::new(inputs), Vec::new()))
     }
 
     fn to_robot(&self, row: &[f32], _observation: &Observation) -> Result<Vec<f32>> {

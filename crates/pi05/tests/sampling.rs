@@ -6,7 +6,8 @@ mod common;
 
 use candle_core::{Device, Tensor};
 use common::{fixture, max_abs_diff};
-use vla_policy::{Intervention, Pi05, Precision, RawInputs, Sample, SampleOptions, StepSelection};
+use vla_core::{Intervention, Precision, SampleOptions, StepSelection};
+use vla_pi05::{Pi05, RawInputs, Sample};
 
 const FIXTURE: &str = "tiny_bf16_3cam";
 
@@ -146,7 +147,7 @@ fn var_l_half_keeps_half_of_the_language_mass() {
 #[test]
 fn several_noise_samples_share_one_prefix_pass_and_match_single_runs() {
     let (model, inputs) = model_and_inputs();
-    let noise = vla_policy::noise::standard_normal(7, (4, 10, 32), &Device::Cpu).unwrap();
+    let noise = vla_core::noise::standard_normal(7, (4, 10, 32), &Device::Cpu).unwrap();
     let before = model.prefix_passes();
     let prefix = model.encode_prefix(&inputs.prefix).unwrap();
     let batch = model

@@ -9,7 +9,8 @@ use candle_core::Device;
 use common::fixture;
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
-use vla_policy::{CheckpointError, Pi05, PolicyError, Precision};
+use vla_core::{CheckpointError, PolicyError, Precision};
+use vla_pi05::Pi05;
 
 const SOURCE: &str = "tiny_f32_1cam";
 const Q_PROJ: &str =

@@ -3,7 +3,7 @@
 //! shape and dtype as the model asks for them, and every failure names the file and tensor.
 //!
 //! [`Weights`] is the tensor files alone, for any model family ([`NameScheme`] says how its
-//! names look); [`Checkpoint`] is a π0.5 checkpoint: its config and its weights.
+//! names look); each family pairs them with its own config.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -15,7 +15,6 @@ use memmap2::Mmap;
 use rayon::prelude::*;
 use safetensors::{Dtype, SafeTensors};
 
-use crate::config::ModelConfig;
 use crate::error::CheckpointError;
 
 /// Where a tensor lives inside one of the mapped files.
@@ -44,18 +43,6 @@ pub struct NameScheme {
     pub prefixes: &'static [&'static str],
 }
 
-/// PaliGemma's token embedding, and the lm_head it is tied to (the only copy some files keep).
-const EMBED_TOKENS: &str =
-    "paligemma_with_expert.paligemma.model.language_model.embed_tokens.weight";
-const LM_HEAD: &str = "paligemma_with_expert.paligemma.lm_head.weight";
-
-/// π0.5: lerobot writes `model.` in front of every name; openpi's PyTorch conversion drops it.
-pub const PI05_NAMES: NameScheme = NameScheme {
-    model: "π0.5",
-    root: "paligemma_with_expert.",
-    prefixes: &["model.", ""],
-};
-
 /// The tensor files of a checkpoint directory, memory-mapped, with the name prefix found.
 #[derive(Debug)]
 pub struct Weights {
@@ -65,13 +52,6 @@ pub struct Weights {
     name_prefix: &'static str,
     /// The file to blame for a missing tensor: the single weights file or the shard index.
     weights_path: PathBuf,
-}
-
-#[derive(Debug)]
-pub struct Checkpoint {
-    dir: PathBuf,
-    config: ModelConfig,
-    weights: Arc<Weights>,
 }
 
 /// A missing directory, as the error every loader reports.
@@ -86,52 +66,6 @@ pub fn require_dir(dir: &Path) -> Result<(), CheckpointError> {
             "checkpoint directory not found",
         ),
     })
-}
-
-impl Checkpoint {
-    pub fn open(dir: &Path) -> Result<Self, CheckpointError> {
-        require_dir(dir)?;
-        let config = ModelConfig::from_file(&dir.join("config.json"))?;
-        let weights = Arc::new(Weights::open(dir, &PI05_NAMES)?);
-        // The token embedding is under either name (see `Pi05::from_var_builder`); with
-        // neither, say so rather than name only one of them as missing.
-        if !weights.contains(EMBED_TOKENS) && !weights.contains(LM_HEAD) {
-            let prefix = weights.name_prefix();
-            return Err(CheckpointError::NoEmbedding {
-                path: weights.weights_path.clone(),
-                embed_tokens: format!("{prefix}{EMBED_TOKENS}"),
-                lm_head: format!("{prefix}{LM_HEAD}"),
-            });
-        }
-        Ok(Self {
-            dir: dir.to_path_buf(),
-            config,
-            weights,
-        })
-    }
-
-    pub fn dir(&self) -> &Path {
-        &self.dir
-    }
-
-    pub fn config(&self) -> &ModelConfig {
-        &self.config
-    }
-
-    /// Total bytes of the tensor data in the mapped files.
-    pub fn weight_bytes(&self) -> usize {
-        self.weights.weight_bytes()
-    }
-
-    /// A `VarBuilder` over the checkpoint that converts tensors to `dtype` on `device`.
-    /// Errors raised through it are kept, typed, in the returned [`LoadErrors`].
-    pub fn var_builder(
-        self: &Arc<Self>,
-        dtype: DType,
-        device: &Device,
-    ) -> (VarBuilder<'static>, LoadErrors) {
-        self.weights.var_builder(dtype, device)
-    }
 }
 
 impl Weights {
@@ -199,6 +133,11 @@ impl Weights {
     /// Total bytes of the tensor data in the mapped files.
     pub fn weight_bytes(&self) -> usize {
         self.tensors.values().map(|t| t.range.len()).sum()
+    }
+
+    /// The file to blame for a missing tensor: the single weights file or the shard index.
+    pub fn weights_path(&self) -> &Path {
+        &self.weights_path
     }
 
     /// The prefix found in front of the model's names (`""` when there is none).

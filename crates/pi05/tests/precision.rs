@@ -1,6 +1,6 @@
 //! `--precision`: the names it takes, and the choice `auto` makes on every kernel level.
 
-use vla_policy::{cpu_level, CpuLevel, Precision};
+use vla_core::{cpu_level, CpuLevel, Precision};
 
 const EVERY_LEVEL: [CpuLevel; 6] = [
     CpuLevel::Scalar,

@@ -13,7 +13,6 @@ use candle_core::{DType, Tensor};
 use vla_backbone::AttentionObserver;
 
 use crate::error::Result;
-use crate::prefix::KeyLayout;
 
 /// Which denoising steps to capture.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -194,7 +193,7 @@ impl Intervention {
 
 /// The observer for one denoising step: applies the intervention, then records the weights
 /// actually used when the step is captured.
-pub(crate) struct StepObserver<'a> {
+pub struct StepObserver<'a> {
     pub intervention: Option<Intervention>,
     pub language: &'a Range<usize>,
     pub recorded: Option<Vec<Tensor>>,
@@ -221,7 +220,7 @@ impl AttentionObserver for StepObserver<'_> {
 
 /// Spreads one step's per-layer weights (heads, chunk, kept + chunk) over the logical keys,
 /// and keeps the action-key columns apart in `actions_out`.
-pub(crate) fn scatter_step(
+pub fn scatter_step(
     per_layer: &[Tensor],
     layout: &KeyLayout,
     out: &mut Vec<f32>,
@@ -244,4 +243,24 @@ pub(crate) fn scatter_step(
         }
     }
     Ok(())
+}
+
+/// Where the prefix's kept tokens sit among all of the reference's key slots.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KeyLayout {
+    /// Logical slots: every image slot's tokens, then every token slot.
+    pub logical_prefix_len: usize,
+    /// For each kept (computed) prefix token, its logical slot.
+    pub kept: Vec<usize>,
+    /// Kept-token indices of the language tokens (they follow the image tokens).
+    pub language: Range<usize>,
+    /// Logical slot ranges of each camera slot and of the token slots, for drawing.
+    pub camera_slots: Vec<Range<usize>>,
+    pub token_slots: Range<usize>,
+}
+
+impl KeyLayout {
+    pub fn kept_len(&self) -> usize {
+        self.kept.len()
+    }
 }

@@ -1,5 +1,7 @@
 use std::path::PathBuf;
 
+use vla_text::escape_controls;
+
 /// Why a checkpoint could not be used. Every variant names the file, and the tensor where
 /// there is one, so the message alone tells the user what to fix.
 #[derive(Debug, thiserror::Error)]
@@ -53,17 +55,6 @@ pub enum CheckpointError {
         tensor: String,
         dtype: String,
     },
-}
-
-/// Text taken from a file (JSON keys and values a parser quotes) on one line: a newline in a
-/// key would otherwise split the message, which goes to logs and websocket replies.
-fn escape_controls(text: &str) -> String {
-    text.chars()
-        .map(|c| match c.is_control() {
-            true => c.escape_default().to_string(),
-            false => c.to_string(),
-        })
-        .collect()
 }
 
 #[derive(Debug, thiserror::Error)]

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use vla_backbone::{GemmaConfig, SiglipConfig};
-use vla_policy::config::{ModelConfig, PALIGEMMA_VOCAB_SIZE};
+use vla_pi05::config::{ModelConfig, PALIGEMMA_VOCAB_SIZE};
 
 #[test]
 fn pi05_description_matches_the_published_variants() {

@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use vla_policy::ModelConfig;
+use vla_pi05::ModelConfig;
 
 #[test]
 fn cameras_keep_the_order_lerobot_uses() {

@@ -7,14 +7,13 @@
 //! result. [`KeyLayout`] remembers where the kept tokens sit in the reference's layout, so an
 //! attention capture can still be reported over every slot.
 
-use std::ops::Range;
 use std::sync::atomic::Ordering;
 
 use candle_core::{Module, Tensor};
 use vla_backbone::KvBlock;
 
-use crate::error::{PolicyError, Result};
 use crate::model::Pi05;
+use vla_core::{KeyLayout, PolicyError, Result};
 
 /// Raw model inputs, one observation: what lerobot's `sample_actions` takes.
 #[derive(Debug, Clone)]
@@ -25,26 +24,6 @@ pub struct PrefixInputs {
     /// `tokenizer_max_length` token slots.
     pub tokens: Vec<i64>,
     pub token_mask: Vec<bool>,
-}
-
-/// Where the prefix's kept tokens sit among all of the reference's key slots.
-#[derive(Debug, Clone, PartialEq)]
-pub struct KeyLayout {
-    /// Logical slots: every image slot's tokens, then every token slot.
-    pub logical_prefix_len: usize,
-    /// For each kept (computed) prefix token, its logical slot.
-    pub kept: Vec<usize>,
-    /// Kept-token indices of the language tokens (they follow the image tokens).
-    pub language: Range<usize>,
-    /// Logical slot ranges of each camera slot and of the token slots, for drawing.
-    pub camera_slots: Vec<Range<usize>>,
-    pub token_slots: Range<usize>,
-}
-
-impl KeyLayout {
-    pub fn kept_len(&self) -> usize {
-        self.kept.len()
-    }
 }
 
 /// The encoded prefix: one key/value block per language-model layer.

@@ -6,7 +6,8 @@
 use std::path::Path;
 
 use candle_core::Device;
-use vla_policy::{ModelConfig, Pi05, Precision};
+use vla_core::Precision;
+use vla_pi05::{ModelConfig, Pi05};
 
 /// `Pi05::load` of a checkpoint directory (config.json, safetensors, shard index).
 pub fn load(dir: &Path) -> Result<(), String> {

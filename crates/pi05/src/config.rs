@@ -20,7 +20,8 @@ use serde::Deserialize;
 use serde_json::Value;
 use vla_backbone::{GemmaConfig, SiglipConfig};
 
-use crate::error::CheckpointError;
+use vla_core::features::{camera_features, CameraFeature, Feature};
+use vla_core::CheckpointError;
 
 /// PaliGemma's vocabulary (lerobot hard-codes it).
 pub const PALIGEMMA_VOCAB_SIZE: usize = 257_152;
@@ -38,26 +39,6 @@ pub enum Producer {
     /// openpi's PyTorch conversion: frames resized as openpi_client does (PIL bilinear,
     /// uint8), before the server sees them.
     Openpi,
-}
-
-/// One camera input named in `input_features`, in the order the checkpoint lists them.
-#[derive(Debug, Clone, PartialEq)]
-pub struct CameraFeature {
-    pub name: String,
-    pub shape: Vec<usize>,
-}
-
-impl CameraFeature {
-    /// The name after the last dot (`base_0_rgb` for `observation.images.base_0_rgb`).
-    pub fn short_name(&self) -> &str {
-        self.name.rsplit('.').next().unwrap_or(&self.name)
-    }
-
-    /// Whether a robot's `name` for a camera means this one: the feature name, its short
-    /// name, or the feature name with `/` for `.` (openpi clients' nested keys).
-    pub fn is_called(&self, name: &str) -> bool {
-        self.name == name || self.short_name() == name || self.name.replace('.', "/") == name
-    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -107,28 +88,6 @@ struct RawConfig {
     /// openpi's name for `max_action_dim` (the model's padded width, 32).
     action_dim: Option<usize>,
     use_relative_actions: Option<bool>,
-}
-
-/// One entry of `input_features` / `output_features` (lerobot's `PolicyFeature`), as every
-/// lerobot policy config writes it.
-#[derive(Debug, Clone, Deserialize)]
-pub struct Feature {
-    #[serde(rename = "type")]
-    pub kind: Option<String>,
-    #[serde(default)]
-    pub shape: Vec<usize>,
-}
-
-/// The `VISUAL` entries of a lerobot `input_features` map, in file order.
-pub fn camera_features(features: &IndexMap<String, Feature>) -> Vec<CameraFeature> {
-    features
-        .iter()
-        .filter(|(_, f)| f.kind.as_deref() == Some("VISUAL"))
-        .map(|(name, f)| CameraFeature {
-            name: name.clone(),
-            shape: f.shape.clone(),
-        })
-        .collect()
 }
 
 /// The `"architecture"` object: the backbone's own config types, so the schema is theirs.
