@@ -31,20 +31,17 @@ pub struct Family {
     /// The network alone (`vla infer --inputs`, `vla bench`). `extra_config` is a file the
     /// checkpoint may lack (GR00T: Eagle 2.5's `config.json`); a family that needs none
     /// ignores it.
-    pub load_network: fn(
-        dir: &Path,
-        extra_config: Option<&Path>,
-        precision: Precision,
-        device: &Device,
-    ) -> Result<Box<dyn Network>>,
+    pub load_network: LoadNetwork,
     /// The network with its preprocessing, for a robot: the policy and its load warnings.
-    pub load_policy: fn(
-        dir: &Path,
-        options: &LoadOptions,
-        precision: Precision,
-        device: &Device,
-    ) -> Result<(Box<dyn FamilyPolicy>, Vec<String>)>,
+    pub load_policy: LoadPolicy,
 }
+
+/// [`Family::load_network`]: (checkpoint dir, extra config, precision, device).
+pub type LoadNetwork = fn(&Path, Option<&Path>, Precision, &Device) -> Result<Box<dyn Network>>;
+
+/// [`Family::load_policy`]: the policy and its load warnings.
+pub type LoadPolicy =
+    fn(&Path, &LoadOptions, Precision, &Device) -> Result<(Box<dyn FamilyPolicy>, Vec<String>)>;
 
 impl std::fmt::Debug for Family {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {

@@ -27,6 +27,9 @@ pub const GROOT_NAMES: NameScheme = NameScheme {
     prefixes: &["_groot_model.", ""],
 };
 
+/// The family's name, as users see it.
+pub const FAMILY_NAME: &str = "GR00T N1.5";
+
 /// One observation as the model takes it (lerobot's processor output, batch 1).
 #[derive(Debug, Clone)]
 pub struct GrootInputs {

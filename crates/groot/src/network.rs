@@ -10,10 +10,9 @@ use vla_core::family::{
 };
 use vla_core::{Intervention, PolicyError, Result, SampleOptions};
 
+use crate::inputs::GrootRawInputs;
+use crate::model::{Encoded as Features, Groot, GrootInputs, FAMILY_NAME as NAME};
 use crate::processor::GrootPolicy;
-use crate::{Groot, GrootInputs, GrootRawInputs};
-
-const NAME: &str = "GR00T N1.5";
 
 /// lerobot's `"type": "groot"` or Isaac-GR00T's `action_head_cfg`.
 pub const FAMILY: Family = Family {
@@ -32,7 +31,7 @@ pub const FAMILY: Family = Family {
 };
 
 /// GR00T's encoding keeps the inputs beside the backbone's features: sampling needs its state.
-struct GrootEncoded(GrootInputs, crate::Encoded);
+struct GrootEncoded(GrootInputs, Features);
 
 impl Network for Groot {
     fn family(&self) -> &'static str {

@@ -26,7 +26,7 @@ use vla_preprocess::eagle::{eagle_pixel_values, EagleTokenizer};
 use vla_preprocess::{GrootProcessor, RgbImage};
 
 use crate::config::embodiment_id;
-use crate::{Groot, GrootInputs};
+use crate::model::{Groot, GrootInputs, FAMILY_NAME};
 
 /// lerobot's default Eagle processor repository (`GrootConfig.tokenizer_assets_repo`).
 const DEFAULT_EAGLE_REPO: &str = "lerobot/eagle2hg-processor-groot-n1p5";
@@ -187,7 +187,7 @@ impl GrootPolicy {
                 .unwrap_or(width),
         };
         let spec = PolicySpec {
-            family: crate::network::FAMILY.name,
+            family: FAMILY_NAME,
             cameras,
             image_size,
             chunk_size,

@@ -15,6 +15,9 @@ use crate::checkpoint::Checkpoint;
 use crate::config::ModelConfig;
 use vla_core::{PolicyError, Precision, Result};
 
+/// The family's name, as users see it.
+pub const FAMILY_NAME: &str = "π0.5";
+
 pub struct Pi05 {
     pub(crate) cfg: ModelConfig,
     pub(crate) vision_tower: VisionTower,

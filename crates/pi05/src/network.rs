@@ -9,10 +9,10 @@ use vla_core::family::{
 };
 use vla_core::{Intervention, Result, SampleOptions};
 
+use crate::inputs::RawInputs;
+use crate::model::{Pi05, FAMILY_NAME as NAME};
+use crate::prefix::{PrefixCache, PrefixInputs};
 use crate::processor::Pi05Policy;
-use crate::{Pi05, PrefixCache, PrefixInputs, RawInputs};
-
-const NAME: &str = "π0.5";
 
 /// π0.5 claims every checkpoint no other family claims: lerobot's `"type": "pi05"` and openpi's
 /// five-field config have no other common mark, and its config parser says what is wrong with

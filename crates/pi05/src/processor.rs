@@ -15,7 +15,9 @@ use vla_preprocess::{
     ImagePreprocessor, Normalizer, PromptTokenizer, RelativeActions, ResizeMethod, RgbImage,
 };
 
-use crate::{ModelConfig, Pi05, PrefixInputs, Producer};
+use crate::config::{ModelConfig, Producer};
+use crate::model::{Pi05, FAMILY_NAME};
+use crate::prefix::PrefixInputs;
 
 /// Where a checkpoint (or tokenizer) directory may keep its tokenizer, in the order they are
 /// looked for: HF's tokenizer.json, openpi's SentencePiece file, HF's SentencePiece file.
@@ -79,7 +81,7 @@ impl Pi05Policy {
             .unwrap_or(cfg.max_action_dim)
             .min(cfg.max_action_dim);
         let spec = PolicySpec {
-            family: crate::network::FAMILY.name,
+            family: FAMILY_NAME,
             cameras: cfg.cameras.clone(),
             image_size: cfg.vision.image_size,
             chunk_size: cfg.chunk_size,
