@@ -241,9 +241,16 @@ fn hub_cache_missing_the_weights_is_not_a_checkpoint() {
 }
 
 /// The README's first command: the trained push-v3 policy on its committed simulator frame.
+/// Run as the README gives it (seeded noise: shapes only), then with lerobot's noise
+/// (tests/fixtures/quickstart, made by tools/reference/make_quickstart_reference.py): the
+/// actions must be lerobot 0.6.1's for the same frame, prompt, state and noise, and the
+/// horizon the one an independent Python Alg. 1 (tools/reference/autohorizon_ref.py) reads
+/// from lerobot's own attention.
 #[test]
 fn readme_quick_start_runs_the_trained_policy() {
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../weights/mw-push-v3-s4");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let model = root.join("weights/mw-push-v3-s4");
+    let fixture = root.join("tests/fixtures/quickstart");
     let example: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(model.join("example.json")).unwrap())
             .unwrap();
@@ -255,8 +262,8 @@ fn readme_quick_start_runs_the_trained_policy() {
         .collect();
     let state = format!("--state={}", state.join(","));
     let image = model.join("example.png");
-    let (code, stdout, stderr) = vla_env(
-        &[
+    let quick_start = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec![
             "infer",
             "--model",
             model.to_str().unwrap(),
@@ -266,13 +273,83 @@ fn readme_quick_start_runs_the_trained_policy() {
             example["prompt"].as_str().unwrap(),
             &state,
             "--json",
-        ],
-        &[],
-    );
-    assert_eq!(code, Some(0), "{stderr}");
-    let json: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+        ];
+        args.extend_from_slice(extra);
+        let (code, stdout, stderr) = vla_env(&args, &[]);
+        assert_eq!(code, Some(0), "{extra:?}: {stderr}");
+        serde_json::from_str(&stdout).unwrap()
+    };
+
+    // The README's exact command (its own seeded noise).
+    let json = quick_start(&[]);
     let actions = json_actions(&json);
     assert_eq!((actions.len(), actions[0].len()), (16, 4), "chunk 16 × 4");
+    assert!(actions.iter().flatten().all(|x| x.is_finite()));
     let h = json["horizon"].as_u64().unwrap();
     assert!((1..=16).contains(&h), "{h}");
+
+    // The same command with `--noise`: the flow-matching noise lerobot was given, so the chunk
+    // and the attention AutoHorizon reads are comparable with lerobot's, not just their shapes.
+    let reference: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture.join("reference.json")).unwrap())
+            .unwrap();
+    let noise = fixture.join("noise.npy");
+    let json = quick_start(&["--noise", noise.to_str().unwrap()]);
+    // Every value as f64; a JSON null (how a NaN or an infinity prints) becomes NaN.
+    let flat = |v: &serde_json::Value| -> Vec<Vec<f64>> {
+        v.as_array()
+            .expect("an array of rows")
+            .iter()
+            .map(|row| {
+                row.as_array()
+                    .expect("a row is an array")
+                    .iter()
+                    .map(|x| x.as_f64().unwrap_or(f64::NAN))
+                    .collect()
+            })
+            .collect()
+    };
+    let got = flat(&json["actions"]);
+    let want = flat(&reference["actions"]);
+    assert_eq!(
+        (got.len(), want.len()),
+        (16, 16),
+        "chunk length: engine {}, lerobot {}",
+        got.len(),
+        want.len()
+    );
+    let mut worst = 0.0f64;
+    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+        assert_eq!(
+            (g.len(), w.len()),
+            (4, 4),
+            "action {i}: engine {g:?}, lerobot {w:?}"
+        );
+        for (x, y) in g.iter().zip(w) {
+            assert!(
+                x.is_finite() && y.is_finite(),
+                "action {i}: non-finite value, engine {g:?}, lerobot {w:?}"
+            );
+            worst = worst.max((x - y).abs());
+        }
+    }
+    eprintln!("quick start: max |actions - lerobot| = {worst:e}");
+    assert!(
+        worst <= 1e-4,
+        "actions differ from lerobot's by {worst:e} (> 1e-4)"
+    );
+    let expected = &reference["autohorizon"];
+    assert_eq!(
+        json["captured_steps"],
+        serde_json::json!([reference["capture_step"]])
+    );
+    assert_eq!(
+        (&json["horizon"], &json["forward"], &json["backward"]),
+        (
+            &expected["horizon"],
+            &expected["forward"],
+            &expected["backward"]
+        ),
+        "horizon (forward, backward) against autohorizon_ref.py on lerobot's attention"
+    );
 }
