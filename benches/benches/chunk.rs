@@ -48,6 +48,7 @@ fn main() {
                 num_steps: None,
                 capture,
                 intervention: None,
+                rtc: None,
             };
             let s = time_ms(1, n_runs, || {
                 model.sample(&prefix, &noise, &options).unwrap();

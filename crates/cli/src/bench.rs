@@ -192,11 +192,13 @@ fn one_run(
         num_steps: None,
         capture: StepSelection::None,
         intervention: None,
+        rtc: None,
     };
     let on = SampleOptions {
         num_steps: None,
         capture: StepSelection::Steps(vec![step]),
         intervention: None,
+        rtc: None,
     };
     let time_sample = |options: &SampleOptions| -> Result<(f64, ModelSample)> {
         let started = Instant::now();

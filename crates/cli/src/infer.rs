@@ -8,13 +8,14 @@ use anyhow::{bail, Context, Result};
 use autohorizon::alg::AutoHorizonConfig;
 use autohorizon::strategy::{ChunkRequest, HorizonStrategy, PredictedChunk, Strategy};
 use candle_core::{Device, Tensor};
-use vla_core::{AttentionCapture, SampleOptions};
+use vla_core::{AttentionCapture, RtcGuide, SampleOptions};
 use vla_robot::{
     strategy_chunk, Intervention, Model, Observation, Precision, RobotPolicy, StepSelection,
 };
 
 use crate::checkpoint_args::CheckpointArgs;
 use crate::output::{chunk_table, json_rows, write_safetensors, CAPTURED_STEPS_KEY, DUMP_TENSOR};
+use crate::rtc_args::{RemainderArgs, RemainderFile, RtcArgs};
 use crate::{model_source, npy, picture};
 
 #[derive(clap::Args)]
@@ -72,6 +73,10 @@ pub struct InferArgs {
     /// Attention intervention at every expert layer and step (π0.5): mask-lang | var-l:ALPHA.
     #[arg(long)]
     intervention: Option<Intervention>,
+    #[command(flatten)]
+    remainder: RemainderArgs,
+    #[command(flatten)]
+    rtc: RtcArgs,
 }
 
 /// What one inference produced, whichever way its inputs came.
@@ -261,10 +266,23 @@ fn infer_raw(
     let started = Instant::now();
     let encoded = model.encode(&raw.inputs)?;
     let prefix_ms = started.elapsed().as_secs_f64() * 1e3;
+    // The remainder is in the model's space here, as --inputs reports actions.
+    let rtc = match (&args.remainder.rtc_prefix, args.remainder.rtc_delay) {
+        (Some(path), Some(delay)) => {
+            let file = RemainderFile::read(path, chunk, dim)?;
+            Some(RtcGuide {
+                remainder: Tensor::from_vec(file.values, (file.rows, file.width), &Device::Cpu)?,
+                delay,
+                settings: args.rtc.settings(),
+            })
+        }
+        _ => None,
+    };
     let options = SampleOptions {
         num_steps: None,
         capture,
         intervention: args.intervention,
+        rtc,
     };
     let started = Instant::now();
     let sample = model.sample(&encoded, &noise, &options)?;
@@ -317,6 +335,7 @@ fn infer_observation(
     policy.intervention = args.intervention;
     policy.extra_capture = capture;
     policy.set_seed(args.seed);
+    policy.rtc = args.rtc.settings();
 
     let cameras = policy.camera_names();
     let mut images = Vec::new();
@@ -355,8 +374,32 @@ fn infer_observation(
         )?),
         None => None,
     };
+    // The remainder is in the robot's units here, as this path reports actions; the policy
+    // maps it back into the model's space with the checkpoint's stats.
+    let remainder = match (&args.remainder.rtc_prefix, args.remainder.rtc_delay) {
+        (Some(path), Some(delay)) => {
+            let file = RemainderFile::read(path, spec.chunk_size, spec.action_dim)?;
+            if file.width != spec.action_dim {
+                bail!(
+                    "{}: the RTC remainder has {} actions per row; this checkpoint's robot has {} (give it in the units vla infer prints)",
+                    path.display(),
+                    file.width,
+                    spec.action_dim
+                );
+            }
+            Some((file.values, delay))
+        }
+        _ => None,
+    };
     let started = Instant::now();
-    let chunk = policy.predict_chunk(&observation, request, noise)?;
+    let chunk = policy.predict_chunk_guided(
+        &observation,
+        request,
+        noise,
+        remainder
+            .as_ref()
+            .map(|(values, delay)| (&values[..], *delay)),
+    )?;
     let infer_ms = started.elapsed().as_secs_f64() * 1e3;
     let predicted = strategy_chunk(
         chunk.samples,

@@ -8,6 +8,7 @@ mod model_source;
 mod npy;
 mod output;
 mod picture;
+mod rtc_args;
 mod serve;
 
 use std::process::ExitCode;

@@ -212,6 +212,11 @@ pub trait FamilyPolicy: Send {
     /// One sampled chunk (chunk × action width, normalised) in the robot's units
     /// (chunk × action_dim).
     fn to_robot(&self, row: &[f32], observation: &Observation) -> Result<Vec<f32>>;
+    /// The inverse of [`FamilyPolicy::to_robot`] for rows of actions in the robot's units
+    /// (rows × action_dim): the model's normalised space (rows × action_dim), relative
+    /// actions re-anchored on this observation's state — what an RTC remainder given in the
+    /// robot's units becomes.
+    fn from_robot(&self, actions: &[f32], observation: &Observation) -> Result<Vec<f32>>;
 }
 
 /// The slot of the camera a robot calls `name` (see [`CameraFeature::is_called`]).

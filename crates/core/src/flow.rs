@@ -8,6 +8,7 @@ use vla_backbone::{AttentionObserver, NoObserver};
 
 use crate::capture::{Intervention, StepSelection};
 use crate::error::{PolicyError, Result};
+use crate::rtc::RtcGuide;
 
 /// A model's denoising network over one encoded observation: what differs between families
 /// (how time enters, which direction the flow runs, what a captured step records); the Euler
@@ -21,6 +22,9 @@ pub trait VelocityField {
     /// The observer of one step: `Some` when the step is captured (`capture`) or the field
     /// edits attention at every step; `None` runs the step unobserved.
     fn observer(&self, capture: bool) -> Option<Self::Observer>;
+    /// Where Euler step `step` of `steps` sits for RTC guidance ([`crate::rtc`]): τ (0 = noise,
+    /// 1 = actions) and `to_go`, the factor of the field's clean estimate x̂₁ = x_t + to_go·v.
+    fn rtc_position(&self, step: usize, steps: usize) -> (f64, f64);
     /// v(x_t, t) for a batch of noisy chunks (B, chunk, action width).
     fn velocity(
         &self,
@@ -38,12 +42,14 @@ pub struct Trajectory<O> {
     pub captured: Vec<(usize, O)>,
 }
 
-/// Euler integration of `field` from `noise` over `steps` steps, observing the `capture` steps.
+/// Euler integration of `field` from `noise` over `steps` steps, observing the `capture` steps,
+/// each velocity guided toward `rtc`'s remainder when one is given.
 pub fn integrate<F: VelocityField>(
     field: &F,
     noise: &Tensor,
     steps: usize,
     capture: &StepSelection,
+    rtc: Option<&RtcGuide>,
 ) -> Result<Trajectory<F::Observer>> {
     if steps == 0 {
         return Err(PolicyError::Input(
@@ -51,6 +57,15 @@ pub fn integrate<F: VelocityField>(
         ));
     }
     let mut x_t = noise.to_dtype(DType::F32)?;
+    let guide = match (rtc, x_t.dims()) {
+        (None, _) => None,
+        (Some(rtc), &[_, chunk, width]) => rtc.prepare(chunk, width, x_t.device())?,
+        (Some(_), dims) => {
+            return Err(PolicyError::Input(format!(
+                "noise has shape {dims:?}: expected (batch, chunk, action width)"
+            )))
+        }
+    };
     let mut velocities = Vec::with_capacity(steps);
     let mut captured = Vec::new();
     for step in 0..steps {
@@ -65,6 +80,13 @@ pub fn integrate<F: VelocityField>(
                 v_t
             }
             None => field.velocity(&x_t, t, &mut NoObserver)?,
+        };
+        let v_t = match &guide {
+            Some(guide) => {
+                let (tau, to_go) = field.rtc_position(step, steps);
+                guide.guide(&x_t, &v_t, tau, to_go)?
+            }
+            None => v_t,
         };
         x_t = (x_t + (&v_t * dt)?)?;
         velocities.push(v_t);
@@ -82,4 +104,6 @@ pub struct SampleOptions {
     pub num_steps: Option<usize>,
     pub capture: StepSelection,
     pub intervention: Option<Intervention>,
+    /// Real-time chunking: guide the chunk toward the previous chunk's remainder.
+    pub rtc: Option<RtcGuide>,
 }

@@ -16,6 +16,7 @@ pub mod features;
 pub mod flow;
 pub mod noise;
 pub mod precision;
+pub mod rtc;
 pub mod tensor_file;
 pub mod weights;
 
@@ -24,6 +25,7 @@ pub use error::{CheckpointError, PolicyError, Result};
 pub use family::{Family, FamilyPolicy, Network};
 pub use flow::{integrate, SampleOptions, Trajectory, VelocityField};
 pub use precision::Precision;
+pub use rtc::{RtcGuide, RtcSettings, Schedule};
 pub use tensor_file::{read_input_file, TensorFile};
 
 /// Call once at start-up for the engine's speed on glibc (see its docs).

@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use candle_core::{DType, Device, Tensor};
 use vla_backbone::AttentionObserver;
+use vla_core::rtc::RtcGuide;
 use vla_core::weights::{require_dir, NameScheme, Weights};
 use vla_core::{
     integrate, CheckpointError, PolicyError, Precision, Result, StepSelection, VelocityField,
@@ -281,6 +282,19 @@ impl Groot {
         noise: &Tensor,
         capture: &StepSelection,
     ) -> Result<GrootSample> {
+        self.sample_guided(inputs, encoded, noise, capture, None)
+    }
+
+    /// [`Groot::sample_encoded`] with every velocity guided toward `rtc`'s remainder (real-time
+    /// chunking on GR00T's flow; lerobot 0.5.1 has none for N1.5: see `vla_core::rtc`).
+    pub fn sample_guided(
+        &self,
+        inputs: &GrootInputs,
+        encoded: &Encoded,
+        noise: &Tensor,
+        capture: &StepSelection,
+        rtc: Option<&RtcGuide>,
+    ) -> Result<GrootSample> {
         let head = self.action_head.config();
         let want = [head.action_horizon, head.action_dim];
         if noise.rank() != 3 || noise.dims()[0] == 0 || noise.dims()[1..] != want {
@@ -310,7 +324,7 @@ impl Groot {
         let steps = head.num_inference_timesteps;
         let noise = noise.to_dtype(DType::F32)?.to_device(&self.device)?;
         // Row 0 carries the capture; the other rows are further samples from the same encoding.
-        let first = integrate(&field, &noise.narrow(0, 0, 1)?, steps, capture)?;
+        let first = integrate(&field, &noise.narrow(0, 0, 1)?, steps, capture, rtc)?;
         let mut rows = vec![first.actions.clone()];
         for row in 1..noise.dims()[0] {
             let more = integrate(
@@ -318,6 +332,7 @@ impl Groot {
                 &noise.narrow(0, row, 1)?,
                 steps,
                 &StepSelection::None,
+                rtc,
             )?;
             rows.push(more.actions);
         }
@@ -393,6 +408,12 @@ impl VelocityField for DitField<'_> {
 
     fn time(&self, step: usize, steps: usize) -> (f64, f64) {
         (self.head.timestep(step) as f64, 1.0 / steps as f64)
+    }
+
+    /// GR00T's flow runs from noise at t = 0 to actions at t = 1: τ = t, x̂₁ = x_t + (1 − t)·v.
+    fn rtc_position(&self, step: usize, steps: usize) -> (f64, f64) {
+        let tau = step as f64 / steps as f64;
+        (tau, 1.0 - tau)
     }
 
     fn observer(&self, capture: bool) -> Option<StepRecorder> {

@@ -116,7 +116,13 @@ impl Network for Groot {
                  (num_inference_timesteps)"
             )));
         }
-        let sample = self.sample_encoded(inputs, features, noise, &options.capture)?;
+        let sample = self.sample_guided(
+            inputs,
+            features,
+            noise,
+            &options.capture,
+            options.rtc.as_ref(),
+        )?;
         let started = Instant::now();
         let (attention, extra_attention) = match &sample.attention {
             None => (None, Vec::new()),

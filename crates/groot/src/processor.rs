@@ -288,4 +288,12 @@ impl FamilyPolicy for GrootPolicy {
                 .collect(),
         })
     }
+
+    fn from_robot(&self, actions: &[f32], _observation: &Observation) -> Result<Vec<f32>> {
+        let width = self.spec.action_width;
+        Ok(match &self.processor {
+            Some(p) => p.normalize_actions(actions, width),
+            None => actions.to_vec(),
+        })
+    }
 }

@@ -192,4 +192,18 @@ impl FamilyPolicy for Pi05Policy {
         }
         Ok(actions)
     }
+
+    fn from_robot(&self, actions: &[f32], observation: &Observation) -> Result<Vec<f32>> {
+        let action_dim = self.spec.action_dim;
+        let mut actions = actions.to_vec();
+        if let Some(relative) = &self.relative_actions {
+            let state = observation.state.as_deref().unwrap_or_default();
+            relative
+                .to_relative(&mut actions, action_dim, state)
+                .map_err(preprocess_error)?;
+        }
+        self.normalizer
+            .normalize_actions(&actions, action_dim)
+            .map_err(preprocess_error)
+    }
 }

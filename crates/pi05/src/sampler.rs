@@ -41,6 +41,12 @@ impl<'a> VelocityField for ExpertField<'a> {
         (1.0 + step as f64 * dt, dt)
     }
 
+    /// lerobot's `tau = 1 − time` and x̂₁ = x_t − time·v (`RTCProcessor.denoise_step`).
+    fn rtc_position(&self, step: usize, steps: usize) -> (f64, f64) {
+        let (time, _) = self.time(step, steps);
+        (1.0 - time, -time)
+    }
+
     fn observer(&self, capture: bool) -> Option<StepObserver<'a>> {
         (capture || self.intervention.is_some()).then(|| StepObserver {
             intervention: self.intervention,
@@ -145,7 +151,7 @@ impl Pi05 {
             prefix,
             intervention: options.intervention,
         };
-        let trajectory = integrate(&field, noise, steps, &options.capture)?;
+        let trajectory = integrate(&field, noise, steps, &options.capture, options.rtc.as_ref())?;
         let mut capture_time = Duration::ZERO;
         let (mut weights, mut action_weights) = (Vec::new(), Vec::new());
         let mut captured_steps = Vec::with_capacity(trajectory.captured.len());

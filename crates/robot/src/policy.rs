@@ -10,10 +10,12 @@ use std::path::Path;
 
 use autohorizon::runner::ChunkPolicy;
 use autohorizon::strategy::{ChunkRequest, PredictedChunk};
+use autohorizon::{RealtimePolicy, Remainder};
 use candle_core::{Device, Tensor};
 use vla_core::noise::standard_normal;
 use vla_core::{
-    AttentionCapture, Intervention, PolicyError, Precision, SampleOptions, StepSelection,
+    AttentionCapture, Intervention, PolicyError, Precision, RtcGuide, RtcSettings, SampleOptions,
+    StepSelection,
 };
 
 use crate::chunk::{mean_of_samples, strategy_chunk};
@@ -46,6 +48,9 @@ pub struct RobotPolicy {
     pub intervention: Option<Intervention>,
     /// Extra denoising steps to capture besides the one a strategy asks for.
     pub extra_capture: StepSelection,
+    /// How real-time chunking shapes its guidance when a remainder is given (lerobot's
+    /// `RTCConfig` defaults unless set).
+    pub rtc: RtcSettings,
     load_warnings: Vec<String>,
 }
 
@@ -85,6 +90,7 @@ impl RobotPolicy {
             next_seed: 0,
             intervention: None,
             extra_capture: StepSelection::None,
+            rtc: RtcSettings::default(),
             load_warnings,
         })
     }
@@ -135,6 +141,20 @@ impl RobotPolicy {
         request: &ChunkRequest,
         noise: Option<Tensor>,
     ) -> Result<RobotChunk> {
+        self.predict_chunk_guided(observation, request, noise, None)
+    }
+
+    /// [`RobotPolicy::predict_chunk`] guided by real-time chunking toward `remainder`: the
+    /// previous chunk's unexecuted actions in the robot's units (rows × action_dim), mapped
+    /// back into the model's space with the checkpoint's own stats, and how many of them
+    /// will have run by the time this chunk arrives ([`vla_core::rtc`]).
+    pub fn predict_chunk_guided(
+        &mut self,
+        observation: &Observation,
+        request: &ChunkRequest,
+        noise: Option<Tensor>,
+        remainder: Option<(&[f32], usize)>,
+    ) -> Result<RobotChunk> {
         let (inputs, warnings) = self.family.prepare(observation)?;
         let spec = self.family.spec();
         let model = self.family.network();
@@ -155,10 +175,32 @@ impl RobotPolicy {
         if let Some(step) = request.capture_step {
             capture = capture.with(step);
         }
+        let rtc = match remainder {
+            None => None,
+            Some((actions, delay)) => {
+                let dim = spec.action_dim;
+                if actions.is_empty() || !actions.len().is_multiple_of(dim) {
+                    return Err(PolicyError::Input(format!(
+                        "the RTC remainder holds {} values: expected rows of this checkpoint's \
+                         {dim} actions",
+                        actions.len()
+                    )));
+                }
+                let model_space = self.family.from_robot(actions, observation)?;
+                let rows = model_space.len() / dim;
+                let remainder = Tensor::from_vec(model_space, (rows, dim), model.device())?;
+                Some(RtcGuide {
+                    remainder,
+                    delay,
+                    settings: self.rtc,
+                })
+            }
+        };
         let options = SampleOptions {
             num_steps: None,
             capture,
             intervention: self.intervention,
+            rtc,
         };
         let encoded = model.encode(&inputs)?;
         let sample = model.sample(&encoded, &noise, &options)?;
@@ -177,6 +219,29 @@ impl RobotPolicy {
             extra_attention: sample.extra_attention,
             warnings,
         })
+    }
+}
+
+/// The asynchronous runner's policy: under RTC it hands over the remainder (robot units) and
+/// the delay, which become the chunk's guidance.
+impl RealtimePolicy for RobotPolicy {
+    type Observation = Observation;
+    type Error = PolicyError;
+
+    fn predict(
+        &mut self,
+        observation: &Observation,
+        request: &ChunkRequest,
+        guide: Option<&Remainder>,
+    ) -> Result<PredictedChunk> {
+        let remainder = guide.map(|g| (&g.actions[..], g.delay));
+        let chunk = self.predict_chunk_guided(observation, request, None, remainder)?;
+        strategy_chunk(
+            chunk.samples,
+            chunk.action_dim,
+            chunk.attention.as_ref(),
+            request,
+        )
     }
 }
 

@@ -205,6 +205,29 @@ impl GrootProcessor {
         }
         out
     }
+
+    /// Robot actions (rows of `action_dim(width)`) → the model's [−1, 1] space: the inverse of
+    /// [`GrootProcessor::unnormalize_actions`], 2·(x − min)/(max − min) − 1, and 0 where
+    /// max = min (every model value un-normalises to `min` there).
+    pub fn normalize_actions(&self, actions: &[f32], width: usize) -> Vec<f32> {
+        let d = self.action_dim(width).max(1);
+        actions
+            .chunks_exact(d)
+            .flat_map(|row| {
+                row.iter().enumerate().map(|(i, &x)| match &self.action {
+                    None => x,
+                    Some(stats) => {
+                        let lo = stats.min.get(i).copied().unwrap_or(0.0);
+                        let hi = stats.max.get(i).copied().unwrap_or(0.0);
+                        match hi - lo {
+                            denom if denom == 0.0 => 0.0,
+                            denom => 2.0 * (x - lo) / denom - 1.0,
+                        }
+                    }
+                })
+            })
+            .collect()
+    }
 }
 
 fn step_config<T: serde::de::DeserializeOwned>(

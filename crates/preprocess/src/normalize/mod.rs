@@ -196,4 +196,40 @@ impl Normalizer {
         }
         Ok(out)
     }
+
+    /// Robot actions (rows of `action_dim`) → the model's normalised space: the inverse of
+    /// [`Normalizer::unnormalize_actions`], as lerobot's preprocessor normalises actions (and
+    /// its RTC runtime a remainder given in the robot's units). openpi dims past the stats pass
+    /// through as they came out.
+    pub fn normalize_actions(&self, actions: &[f32], action_dim: usize) -> Result<Vec<f32>> {
+        if action_dim == 0 || !actions.len().is_multiple_of(action_dim) {
+            return Err(PreprocessError::ActionChunkShape {
+                got: actions.len(),
+                model_dim: action_dim,
+                action_dim,
+            });
+        }
+        let Some(st) = &self.action else {
+            return Ok(actions.to_vec());
+        };
+        if matches!(st.flavor, Flavor::Lerobot { .. }) && st.a.len() != action_dim {
+            return Err(PreprocessError::ActionDim {
+                action_dim,
+                stats_dim: st.a.len(),
+                origin: st.origin.clone(),
+            });
+        }
+        Ok(actions
+            .chunks_exact(action_dim)
+            .flat_map(|row| {
+                row.iter().enumerate().map(|(i, &x)| match i < st.a.len() {
+                    true => st.normalize(i, x),
+                    false => match st.mode {
+                        NormMode::MeanStd => (x as f64 / (1.0 + 1e-6)) as f32,
+                        _ => x,
+                    },
+                })
+            })
+            .collect())
+    }
 }
