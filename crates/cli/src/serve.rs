@@ -12,6 +12,7 @@ use vla_server::{DEFAULT_MAX_MESSAGE_BYTES, DEFAULT_MAX_PENDING_REQUESTS};
 
 use crate::checkpoint_args::CheckpointArgs;
 use crate::model_source;
+use crate::rtc_args::RtcArgs;
 
 #[derive(clap::Args)]
 pub struct ServeArgs {
@@ -48,6 +49,10 @@ pub struct ServeArgs {
     /// and close 1013 (try again later) instead of queueing without limit.
     #[arg(long, default_value_t = DEFAULT_MAX_PENDING_REQUESTS)]
     max_pending_requests: usize,
+    /// How real-time chunking guides a reply whose observation carries `rtc_prefix` and
+    /// `rtc_delay` (lerobot's defaults).
+    #[command(flatten)]
+    rtc: RtcArgs,
 }
 
 pub fn run(args: ServeArgs) -> Result<()> {
@@ -73,6 +78,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
         .check_intervention(args.intervention.as_ref())
         .with_context(|| format!("{}: --intervention", dir.display()))?;
     policy.intervention = args.intervention;
+    policy.rtc = args.rtc.settings();
     let engine = OpenpiPolicy::new(
         policy,
         args.strategy.clone(),

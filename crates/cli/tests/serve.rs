@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 
 use common::json_actions;
 use tungstenite::{Message, WebSocket};
+use vla_kernels::test_support::max_abs_diff;
 use vla_server::{close_code, DType, NdArray, Value, WireObservation};
 
 const CAMERA: &str = "observation.images.base_0_rgb";
@@ -251,12 +252,7 @@ fn int(v: Option<&Value>) -> i64 {
 
 fn assert_same_actions(got: &[f32], want: &[Vec<f64>], what: &str) {
     let want: Vec<f64> = want.iter().flatten().copied().collect();
-    assert_eq!(got.len(), want.len(), "{what}: action count");
-    let max = got
-        .iter()
-        .zip(&want)
-        .map(|(a, b)| (*a as f64 - b).abs())
-        .fold(0.0, f64::max);
+    let max = max_abs_diff(what, got, &want);
     assert!(max <= 1e-6, "{what}: max |server - vla infer| = {max}");
 }
 
@@ -532,12 +528,8 @@ fn intervention_is_served_like_vla_infer() {
         let edited = vla_infer(&png, 5, &["--intervention", intervention]).0;
         assert_same_actions(&acts, &edited, intervention);
         let plain = vla_infer(&png, 5, &[]).0;
-        let moved = plain
-            .iter()
-            .flatten()
-            .zip(edited.iter().flatten())
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max);
+        let flat = |rows: &[Vec<f64>]| -> Vec<f64> { rows.iter().flatten().copied().collect() };
+        let moved = max_abs_diff(intervention, &flat(&plain), &flat(&edited));
         assert!(
             moved > 1e-4,
             "{intervention} left the actions unchanged ({moved})"
@@ -648,5 +640,76 @@ fn groot_checkpoint_is_served_like_pi05() {
     assert!(reason.contains("missing: wrist"), "{reason}");
     assert_eq!(code, close_code::INVALID_PAYLOAD);
     drop(ws);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// An observation carrying `rtc_prefix` (robot units) and `rtc_delay` is guided as `vla infer
+/// --rtc-prefix … --rtc-delay …` is, with the server's start-up RTC options; one without them is
+/// the plain reply; a prefix without a delay (or of the wrong width) is refused with a reason.
+#[test]
+fn rtc_remainders_in_observations_are_served_like_vla_infer() {
+    let (dir, png) = frame_png("rtc");
+    let (w, h, hwc) = frame();
+    let image = NdArray::from_u8(vec![h, w, 3], hwc).unwrap();
+    let settings = ["--rtc-horizon", "4", "--rtc-schedule", "exp"];
+    let server = ServerGuard::start(&[&["--seed", "9"][..], &settings[..]].concat());
+    let (mut ws, meta) = server.connect();
+    let action_dim = int(meta.get("action_dim")) as usize;
+    // The remainder: the tail of a reply, as an asynchronous client would send it back.
+    let (_, first) = actions_of(&request(&mut ws, &base_obs(image.clone())));
+    let rows = 5;
+    let tail = &first[first.len() - rows * action_dim..];
+    let prev = dir.join("prev.npy");
+    std::fs::write(&prev, common::npy_f32(&[rows, action_dim], tail)).unwrap();
+    let obs = base_obs(image.clone())
+        .with(
+            "rtc_prefix",
+            NdArray::from_f32(vec![rows, action_dim], tail).unwrap(),
+        )
+        .with("rtc_delay", Value::Int(2));
+    let (_, guided) = actions_of(&request(&mut ws, &obs));
+    let prev_arg = prev.display().to_string();
+    let rtc = [
+        &["--rtc-prefix", &prev_arg, "--rtc-delay", "2"][..],
+        &settings[..],
+    ]
+    .concat();
+    let want = vla_infer(&png, 10, &rtc).0;
+    assert_same_actions(&guided, &want, "rtc");
+    let plain = vla_infer(&png, 10, &[]).0;
+    let flat: Vec<f64> = plain.iter().flatten().copied().collect();
+    assert!(
+        max_abs_diff("rtc moved", &guided, &flat) > 1e-3,
+        "RTC changed nothing"
+    );
+
+    for (bad, reason) in [
+        (
+            base_obs(image.clone()).with(
+                "rtc_prefix",
+                NdArray::from_f32(vec![rows, action_dim], tail).unwrap(),
+            ),
+            "without 'rtc_delay'",
+        ),
+        (
+            base_obs(image.clone())
+                .with(
+                    "rtc_prefix",
+                    NdArray::from_f32(vec![1, action_dim + 1], &vec![0.0; action_dim + 1]).unwrap(),
+                )
+                .with("rtc_delay", Value::Int(1)),
+            "in the robot's units",
+        ),
+        (
+            base_obs(image.clone()).with("rtc_delay", Value::Int(1)),
+            "without 'rtc_prefix'",
+        ),
+    ] {
+        // A refused request closes its connection (with the reason); each gets its own.
+        let (mut ws, _) = server.connect();
+        ws.send(Message::binary(bad.encode())).expect("send");
+        let (text, _) = expect_refusal(&mut ws);
+        assert!(text.contains(reason), "{text}");
+    }
     let _ = std::fs::remove_dir_all(dir);
 }

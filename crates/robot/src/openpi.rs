@@ -23,6 +23,7 @@ use std::time::Instant;
 
 use autohorizon::runner::ChunkPolicy;
 use autohorizon::strategy::{ChunkRequest, HorizonStrategy, Strategy};
+use autohorizon::{RealtimePolicy, Remainder};
 use vla_core::PolicyError;
 use vla_preprocess::RgbImage;
 use vla_server::codec::DKind;
@@ -52,6 +53,11 @@ pub fn model_name(dir: &std::path::Path) -> String {
 
 const STATE_KEY: &str = "observation.state";
 const PROMPT_KEY: &str = "prompt";
+/// Real-time chunking, per observation: the previous chunk's unexecuted actions (rows ×
+/// action_dim, the robot's units, as replies give them) and how many of them will have run
+/// when this reply arrives. Without them a reply is unguided.
+const RTC_PREFIX_KEY: &str = "rtc_prefix";
+const RTC_DELAY_KEY: &str = "rtc_delay";
 
 /// [`RobotPolicy`] + a horizon strategy, as vla-server drives it (on its single worker
 /// thread): openpi observations in, openpi replies with the chosen `execution_horizon` out.
@@ -154,6 +160,50 @@ impl OpenpiPolicy {
 
 /// The camera frame as RGB bytes: a uint8 array's own bytes (lossless), a float image
 /// (validated in [0, 1] by vla-server) as round(x·255).
+impl OpenpiPolicy {
+    /// The observation's RTC remainder and delay, if it carries them.
+    fn remainder(&self, obs: &WireObservation) -> Result<Option<Remainder>, RequestError> {
+        let delay = match obs.get(RTC_DELAY_KEY) {
+            None => None,
+            Some(Value::Int(d)) if *d >= 0 => Some(*d as usize),
+            Some(Value::UInt(d)) => Some(usize::try_from(*d).unwrap_or(usize::MAX)),
+            Some(other) => {
+                return Err(RequestError::BadObservation(format!(
+                    "'{RTC_DELAY_KEY}': expected a non-negative integer, got {}",
+                    other.describe()
+                )))
+            }
+        };
+        let bad = |reason: String| Err(RequestError::BadObservation(reason));
+        match (obs.contains(RTC_PREFIX_KEY), delay) {
+            (false, None) => Ok(None),
+            (false, Some(_)) => bad(format!(
+                "'{RTC_DELAY_KEY}' without '{RTC_PREFIX_KEY}': send the remainder beside it"
+            )),
+            (true, None) => bad(format!(
+                "'{RTC_PREFIX_KEY}' without '{RTC_DELAY_KEY}': send the inference delay in actions"
+            )),
+            (true, Some(delay)) => {
+                let (actions, shape) = obs.f32_array(RTC_PREFIX_KEY)?;
+                match shape.as_slice() {
+                    [rows, dim] if *rows >= 1 && *rows <= self.chunk_size && *dim == self.action_dim => {
+                        Ok(Some(Remainder {
+                            actions,
+                            rows: *rows,
+                            action_dim: *dim,
+                            delay,
+                        }))
+                    }
+                    shape => bad(format!(
+                        "'{RTC_PREFIX_KEY}': shape {shape:?}, expected (rows, {}) with 1 to {} rows, in the robot's units",
+                        self.action_dim, self.chunk_size
+                    )),
+                }
+            }
+        }
+    }
+}
+
 fn camera_image(obs: &WireObservation, name: &str) -> Result<RgbImage, RequestError> {
     let image = obs.image(name)?; // shape, dtype and range checks with one-line reasons
     let (w, h) = (image.width, image.height);
@@ -233,12 +283,18 @@ impl ServedPolicy for OpenpiPolicy {
 
     fn infer(&mut self, obs: &WireObservation) -> Result<PolicyReply, RequestError> {
         let observation = self.observation(obs)?;
+        let remainder = self.remainder(obs)?;
         let seed = self.next_seed;
         self.policy.set_seed(seed);
         let started = Instant::now();
         // RobotPolicy's ChunkPolicy impl attaches what the strategy asked for (attention, samples).
-        let chunk = ChunkPolicy::predict(&mut self.policy, &observation, &self.request)
-            .map_err(request_error)?;
+        let chunk = match &remainder {
+            None => ChunkPolicy::predict(&mut self.policy, &observation, &self.request),
+            Some(guide) => {
+                RealtimePolicy::predict(&mut self.policy, &observation, &self.request, Some(guide))
+            }
+        }
+        .map_err(request_error)?;
         self.next_seed = seed.wrapping_add(1);
         let infer_ms = started.elapsed().as_secs_f64() * 1e3;
         let started = Instant::now();
