@@ -36,8 +36,8 @@ impl Precision {
 
     /// Whether this precision's kernels are at least as fast as f32's at `level`. bf16 is,
     /// measured, on AMX tiles, AVX512-BF16 and the AVX-512F FMAs on widened bf16 values
-    /// (docs/speed-notes.md), and on AVX2 since its many-row products widen bf16 while packing
-    /// (a whole full-size π0.5 chunk on a Zen 3, README "Speed"; widening in a separate pass
+    /// (docs/speed.md), and on AVX2 since its many-row products widen bf16 while packing
+    /// (a whole full-size π0.5 chunk on a 2-core AMD EPYC, docs/speed.md; widening in a separate pass
     /// had made it 3–4 % slower than f32). Not on the scalar kernel, which converts every
     /// value in its inner loop; and NEON, never run, stays with f32.
     pub fn keeps_up_with_f32(self, level: CpuLevel) -> bool {

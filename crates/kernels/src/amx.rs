@@ -31,7 +31,7 @@ const TILE: usize = 16;
 /// bf16 values of K that one tile row holds (64 bytes).
 const TILE_K: usize = 32;
 /// K per chunk. C tiles travel to and from y once per chunk and a weight panel of 32 rows ×
-/// KC (128 KiB) stays in L2 while the activation tiles pass it; the README's speed notes say
+/// KC (128 KiB) stays in L2 while the activation tiles pass it; docs/speed.md says
 /// how the smaller choices compared (`cargo bench -p vla-benches --bench matmul`).
 const KC: usize = 2048;
 

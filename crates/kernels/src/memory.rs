@@ -3,7 +3,7 @@
 //! A prefix pass allocates and frees tens of buffers of 10–40 MB per layer. glibc hands
 //! blocks above its mmap threshold (at most 32 MB by default, dynamically adjusted) back to
 //! the kernel on free, so the next allocation page-faults and the kernel zero-fills every
-//! page again (`clear_page`; the README's speed notes say how much of the chunk that was).
+//! page again (`clear_page`; docs/speed.md says how much of the chunk that was).
 //! Raising the thresholds makes freed blocks reusable; the price is that the
 //! process keeps its peak heap resident.
 

@@ -30,7 +30,7 @@ pub const WIDENED_BLOCK: (usize, usize) = (512, 1024);
 /// the `gemm` crate: where AVX2 + FMA is this CPU's top f32 level (or `VLA_CPU` caps it
 /// there). On a Zen 2 ours was faster than the crate in f32 over a whole chunk and on most
 /// of the model's shapes in the kernel bench once its blocking was tuned, and it keeps bf16
-/// no slower than f32, where widening into the crate had made bf16 slower (README, "Speed").
+/// no slower than f32, where widening into the crate had made bf16 slower (docs/speed.md).
 /// Which row counts count as many is the linear layer's choice (`vla_backbone::linear`).
 pub fn rows_on_our_avx2() -> bool {
     cfg!(target_arch = "x86_64") && Backend::detect_f32() == Backend::Avx2

@@ -36,7 +36,7 @@ pub(super) const KC: usize = 512;
 /// Activation rows of a packed block (144 KiB at [`KC`]), which stays in L2.
 pub(super) const MC: usize = 72;
 /// Weight rows of a packed panel (2 MiB at [`KC`]). [`KC`], [`MC`] and this were chosen by a
-/// sweep on a Zen 2 (`prefix_gemm` bench, README "Speed"): against BLIS's Zen blocking
+/// sweep on a Zen 2 (`prefix_gemm` bench, docs/speed.md): against BLIS's Zen blocking
 /// (256, 144, 4080) a longer K and smaller blocks were faster at the model's shapes, by about
 /// as much as the machine's noise on the smaller ones.
 pub(super) const NC: usize = 1024;
