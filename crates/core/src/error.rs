@@ -63,6 +63,10 @@ pub enum PolicyError {
     Checkpoint(#[from] CheckpointError),
     #[error("invalid input: {0}")]
     Input(String),
+    /// What the robot sent could not be preprocessed (image, prompt, state, stats, actions),
+    /// typed as the preprocessing crate reports it.
+    #[error("invalid input: {0}")]
+    Preprocess(#[from] vla_preprocess::PreprocessError),
     #[error("{path}: {reason}")]
     InputFile { path: PathBuf, reason: String },
     #[error("tensor computation failed: {0}")]

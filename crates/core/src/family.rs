@@ -233,6 +233,7 @@ pub fn camera_slot(cameras: &[CameraFeature], name: &str) -> Result<usize> {
         })
 }
 
+/// A preprocessing failure as the policy's typed error (kept for `map_err` at call sites).
 pub fn preprocess_error(e: vla_preprocess::PreprocessError) -> PolicyError {
-    PolicyError::Input(e.to_string())
+    PolicyError::Preprocess(e)
 }

@@ -236,6 +236,7 @@ fn seed_value(seed: u64) -> Value {
 fn request_error(e: PolicyError) -> RequestError {
     match e {
         PolicyError::Input(reason) => RequestError::BadObservation(reason),
+        PolicyError::Preprocess(e) => RequestError::BadObservation(e.to_string()),
         other => RequestError::Internal(other.to_string()),
     }
 }
