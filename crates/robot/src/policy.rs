@@ -254,12 +254,6 @@ impl ChunkPolicy for RobotPolicy {
         observation: &Observation,
         request: &ChunkRequest,
     ) -> Result<PredictedChunk> {
-        let chunk = self.predict_chunk(observation, request, None)?;
-        strategy_chunk(
-            chunk.samples,
-            chunk.action_dim,
-            chunk.attention.as_ref(),
-            request,
-        )
+        RealtimePolicy::predict(self, observation, request, None)
     }
 }

@@ -120,28 +120,24 @@ impl RelativeActions {
     /// `to_absolute_actions`: adds the raw `state` to every step of a chunk×`action_dim`
     /// chunk on the masked joints.
     pub fn to_absolute(&self, actions: &mut [f32], action_dim: usize, state: &[f32]) -> Result<()> {
-        if state.len() < action_dim {
-            return Err(PreprocessError::StateLength {
-                got: state.len(),
-                expected: action_dim,
-                origin: "the checkpoint predicts actions relative to the state: one state value per action".into(),
-            });
-        }
-        let mask = self.mask(action_dim);
-        for step in actions.chunks_exact_mut(action_dim) {
-            for ((a, s), relative) in step.iter_mut().zip(state).zip(&mask) {
-                if *relative {
-                    *a += s;
-                }
-            }
-        }
-        Ok(())
+        self.shift(actions, action_dim, state, 1.0)
     }
 
     /// The inverse of [`RelativeActions::to_absolute`]: subtracts the raw `state` on the masked
     /// joints, as lerobot's RTC runtime re-anchors a remainder on the new observation's state
     /// (`reanchor_relative_rtc_prefix`).
     pub fn to_relative(&self, actions: &mut [f32], action_dim: usize, state: &[f32]) -> Result<()> {
+        self.shift(actions, action_dim, state, -1.0)
+    }
+
+    /// Adds `sign`·state to every step on the masked joints.
+    fn shift(
+        &self,
+        actions: &mut [f32],
+        action_dim: usize,
+        state: &[f32],
+        sign: f32,
+    ) -> Result<()> {
         if state.len() < action_dim {
             return Err(PreprocessError::StateLength {
                 got: state.len(),
@@ -153,7 +149,7 @@ impl RelativeActions {
         for step in actions.chunks_exact_mut(action_dim) {
             for ((a, s), relative) in step.iter_mut().zip(state).zip(&mask) {
                 if *relative {
-                    *a -= s;
+                    *a += sign * s;
                 }
             }
         }
