@@ -11,6 +11,7 @@
 //! times that one shape.
 
 use vla_benches::{gemm_operands, median, runs};
+use vla_kernels::test_support::{assert_close, try_max_abs};
 use vla_kernels::{matmul, Backend, Output};
 
 type Case<'a> = (&'static str, Box<dyn FnMut(&mut [f32]) + 'a>);
@@ -106,16 +107,16 @@ fn main() {
         // Every case must compute the same product before its time means anything.
         let mut first = vec![0.0f32; m * n];
         cases[0].1(&mut first);
-        let scale = first.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+        let scale = try_max_abs(&first).unwrap_or_else(|e| panic!("{}: {e}", cases[0].0));
         for (name, f) in cases.iter_mut().skip(1) {
+            // NaN-filled, so an element a case never writes fails the comparison.
+            y.fill(f32::NAN);
             f(&mut y);
-            let worst = y
-                .iter()
-                .zip(&first)
-                .fold(0.0f32, |a, (u, v)| a.max((u - v).abs()));
-            assert!(
-                worst <= 1e-2 * scale,
-                "{name} differs from the gemm crate by {worst}"
+            assert_close(
+                &format!("{name} against the gemm crate"),
+                &y,
+                &first,
+                1e-2 * scale,
             );
         }
         let mut ms = vec![Vec::new(); cases.len()];

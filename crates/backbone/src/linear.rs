@@ -232,11 +232,21 @@ mod tests {
     }
 
     /// bf16 on AVX2 runs the action expert's rows on our packed GEMM, fewer on the dot tiles.
+    /// Where AVX2 is not this process's top level (this CPU has more and `VLA_CPU` does not
+    /// cap it there), the test reruns itself alone at `VLA_CPU=avx2`; where the CPU lacks
+    /// AVX2 + FMA (or `VLA_CPU` caps below it) it prints `NOT RUN` and asserts nothing.
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn bf16_on_avx2_runs_the_expert_rows_packed() {
+        use vla_kernels::cpu::CpuLevel;
+        use vla_kernels::test_support::{not_run, run_test_at, why_not_here};
+        const NAME: &str = "linear::tests::bf16_on_avx2_runs_the_expert_rows_packed";
+        if let Some(why) = why_not_here(CpuLevel::Avx2) {
+            not_run(CpuLevel::Avx2, &why, NAME);
+            return;
+        }
         if !matmul::packed::rows_on_our_avx2() {
-            eprintln!("skipped: AVX2 is not this CPU's (or VLA_CPU's) top level");
+            run_test_at(CpuLevel::Avx2, NAME);
             return;
         }
         let packed = "packed-avx2-fma-bf16-widened-in-packing";

@@ -8,6 +8,7 @@ mod common;
 use std::path::PathBuf;
 
 use safetensors::SafeTensors;
+use vla_kernels::test_support::max_abs_diff;
 
 fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -64,11 +65,7 @@ fn raw_inputs_contract_matches_the_reference() {
         })
         .collect();
     assert_eq!(actions.len(), 10 * 32);
-    let action_diff = actions
-        .iter()
-        .zip(&expected_actions)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f32::max);
+    let action_diff = max_abs_diff("actions", &actions, &expected_actions);
     assert!(action_diff <= 1e-4, "actions differ by {action_diff:e}");
     let horizon = json["horizon"].as_u64().unwrap();
     assert!((1..=10).contains(&horizon));
@@ -84,11 +81,7 @@ fn raw_inputs_contract_matches_the_reference() {
     for (i, step) in [0usize, 2, 9].into_iter().enumerate() {
         let ours = &attention[i * block..(i + 1) * block];
         let theirs = &ref_attention[step * block..(step + 1) * block];
-        let diff = ours
-            .iter()
-            .zip(theirs)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f32::max);
+        let diff = max_abs_diff(&format!("attention at step {step}"), ours, theirs);
         assert!(diff <= 1e-5, "step {step}: attention differs by {diff:e}");
     }
     assert!(

@@ -31,6 +31,7 @@ use candle_core::{Device, Tensor};
 use safetensors::{Dtype, SafeTensors};
 use vla_core::{Precision, StepSelection};
 use vla_groot::{Groot, GrootInputs};
+use vla_kernels::test_support::{try_max_abs, try_max_abs_diff};
 
 struct Array {
     shape: Vec<usize>,
@@ -91,25 +92,27 @@ fn values(t: &Tensor) -> Vec<f32> {
         .unwrap()
 }
 
+/// max |got − want| (`vla_kernels::test_support::try_max_abs_diff`), or NaN — printed as such —
+/// with the reason on stderr where a value on either side is NaN or infinite or the lengths
+/// differ: a fold with `f32::max` would drop a NaN and print 0.
 fn max_diff(got: &[f32], want: &[f32]) -> f32 {
-    assert_eq!(got.len(), want.len(), "lengths differ");
-    got.iter()
-        .zip(want)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f32::max)
+    max_diff_f64(got, want) as f32
 }
 
-/// max |got − want| computed in f64 (`got` widened exactly).
-fn max_diff_f64(got: &[f32], want: &[f64]) -> f64 {
-    assert_eq!(got.len(), want.len(), "lengths differ");
-    got.iter()
-        .zip(want)
-        .map(|(&a, b)| (a as f64 - b).abs())
-        .fold(0.0, f64::max)
+/// [`max_diff`] in f64 (`got` and `want` widened exactly).
+fn max_diff_f64<W: Copy + Into<f64>>(got: &[f32], want: &[W]) -> f64 {
+    try_max_abs_diff(got, want).unwrap_or_else(|e| {
+        eprintln!("comparison failed: {e}");
+        f64::NAN
+    })
 }
 
+/// max |v|, or NaN (see [`max_diff`]).
 fn max_abs(v: &[f32]) -> f32 {
-    v.iter().fold(0.0, |m, x| m.max(x.abs()))
+    try_max_abs(v).unwrap_or_else(|e| {
+        eprintln!("max |x| failed: {e}");
+        f64::NAN
+    }) as f32
 }
 
 fn peak_rss_mib() -> Option<f64> {

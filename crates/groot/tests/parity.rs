@@ -25,8 +25,7 @@ use std::path::PathBuf;
 
 use candle_core::{Device, Tensor};
 use common::{
-    fixture_dir, inputs, load_from, max_abs_diff, max_diff, noise, read_tensors, try_max_abs_diff,
-    values, Array,
+    fixture_dir, inputs, load_from, max_abs_diff, max_diff, noise, read_tensors, values, Array,
 };
 use vla_core::{Precision, StepSelection};
 use vla_groot::{Encoded, Groot, GrootCapture, GrootSample};
@@ -605,34 +604,13 @@ macro_rules! fixture_tests {
     };
 }
 
-fixture_tests!(groot_tiny, bf16_drift: 0.1);
+// bf16 drift from the f32 reference, measured 2026-12-21 on an AMD EPYC Zen 4 (family 25 model
+// 17; AVX-512F, AVX512-BF16, no AMX) at VLA_CPU=scalar / avx2 / avx512 / avx512bf16 (the
+// default there): groot_tiny 1.94e-2 / 1.94e-2 / 2.03e-2 / 1.98e-2, groot_small_alt 1.28e-1 /
+// 1.28e-1 / 1.32e-1 / 1.28e-1. Each bound is about 3 × the largest.
+fixture_tests!(groot_tiny, bf16_drift: 0.06);
 // The cross-attention's scores are 25 × groot_tiny's: bf16's relative rounding of the scaled
-// q/k weights moves them 25 × as far, and near-ties between two VL tokens flip further (measured
-// drift 0.128, against 0.020 on groot_tiny; lerobot's own f32 rounding is 32 × groot_tiny's on
-// the actions, 4.8e-5 against 1.5e-6). The same ~4-5 × margin over the measured drift.
-fixture_tests!(groot_small_alt, bf16_drift: 0.5);
-
-/// The comparison itself: NaN, infinity and a length mismatch fail on either side, whatever
-/// the other values.
-#[test]
-fn a_nan_an_infinity_or_a_length_mismatch_fails_the_comparison() {
-    let ok = [0.5f32, 1.0, -2.0];
-    assert_eq!(try_max_abs_diff(&ok, &ok), Ok(0.0));
-    for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
-        for i in 0..ok.len() {
-            let mut with = ok;
-            with[i] = bad;
-            assert!(try_max_abs_diff(&with, &ok).is_err(), "{bad} at {i} passed");
-            assert!(try_max_abs_diff(&ok, &with).is_err(), "{bad} at {i} passed");
-            let wide: Vec<f64> = with.iter().map(|&x| x as f64).collect();
-            assert!(
-                try_max_abs_diff(&ok, &wide).is_err(),
-                "f64 {bad} at {i} passed"
-            );
-        }
-    }
-    assert!(try_max_abs_diff(&ok[..2], &ok).is_err());
-    assert!(try_max_abs_diff(&ok, &[0.5f64, 1.0]).is_err());
-    // NaN that a max fold would drop: max(0, NaN) is 0.
-    assert_eq!([f32::NAN].iter().fold(0.0f32, |m, &x| m.max(x)), 0.0);
-}
+// q/k weights moves them 25 × as far, and near-ties between two VL tokens flip further (drift
+// 6.5 × groot_tiny's; lerobot's own f32 rounding is 32 × groot_tiny's on the actions, 4.8e-5
+// against 1.5e-6).
+fixture_tests!(groot_small_alt, bf16_drift: 0.4);

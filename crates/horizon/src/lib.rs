@@ -15,7 +15,8 @@
 //!   aggregate overlaps, RTC, and delay-aware AutoHorizon
 //!   ([`delay_aware_switch`]). Its rules are in the README, "Real-time
 //!   execution".
-//! * [`synthetic`] — radial-sink attention matrices for tests and demos.
+//! * `synthetic` — radial-sink attention matrices for tests and demos (feature
+//!   `test-support`; not part of the API).
 //!
 //! ## Conventions of Alg. 1 as implemented
 //!
@@ -96,6 +97,7 @@ pub mod realtime;
 pub mod rng;
 pub mod runner;
 pub mod strategy;
+#[cfg(feature = "test-support")]
 pub mod synthetic;
 
 pub use alg::{

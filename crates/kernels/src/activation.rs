@@ -228,6 +228,7 @@ mod tests {
     fn gelu_matches_the_f64_function() {
         let xs = inputs();
         let got = gelu_tanh(&xs, None);
+        assert_eq!(got.len(), xs.len());
         for (&x, &g) in xs.iter().zip(&got) {
             let want = reference(x);
             // Relative to the value; where the value is tiny next to x (the far negative

@@ -264,6 +264,7 @@ pub fn weighted_values(shape: &Shape, probs: &[f32], values: &[&[f32]]) -> Vec<f
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_support::assert_close;
 
     fn values(len: usize, seed: u64) -> Vec<f32> {
         crate::test_values::values(len, seed, 2.0)
@@ -350,12 +351,8 @@ mod tests {
             let probs = probabilities(&shape, &q, &keys, 0.3);
             let out = weighted_values(&shape, &probs, &vals);
             let (want_probs, want_out) = reference(&shape, &q, &blocks, 0.3f32 as f64);
-            for (g, w) in probs.iter().zip(&want_probs) {
-                assert!((*g as f64 - w).abs() < 1e-5, "probability {g} vs {w}");
-            }
-            for (g, w) in out.iter().zip(&want_out) {
-                assert!((*g as f64 - w).abs() < 1e-4, "output {g} vs {w}");
-            }
+            assert_close("probabilities", &probs, &want_probs, 1e-5);
+            assert_close("outputs", &out, &want_out, 1e-4);
         }
     }
 

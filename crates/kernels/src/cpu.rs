@@ -155,6 +155,18 @@ pub(crate) fn amx() -> bool {
     return false;
 }
 
+/// The CPUID flags AMX-BF16 and AMX-TILE, whatever the cap and the OS (for the tests' reports).
+#[cfg(all(target_arch = "x86_64", any(test, feature = "test-support")))]
+pub(crate) fn amx_flags() -> (bool, bool) {
+    amx_tiles::flags()
+}
+
+/// Whether this CPU and OS lend the process AMX bf16 tiles, whatever the cap.
+#[cfg(all(target_arch = "x86_64", any(test, feature = "test-support")))]
+pub(crate) fn amx_offered() -> bool {
+    amx_tiles::available()
+}
+
 #[cfg(target_arch = "x86_64")]
 mod amx_tiles {
     use std::arch::x86_64::{__cpuid, __cpuid_count};
@@ -173,10 +185,16 @@ mod amx_tiles {
     }
 
     fn cpu_has_amx_bf16() -> bool {
-        // CPUID leaf 7, sub-leaf 0: EDX bit 22 is AMX-BF16, bit 24 AMX-TILE.
+        let (bf16, tile) = flags();
+        bf16 && tile
+    }
+
+    /// CPUID leaf 7, sub-leaf 0: EDX bit 22 is AMX-BF16, bit 24 AMX-TILE.
+    pub(super) fn flags() -> (bool, bool) {
         #[allow(unused_unsafe)]
         let (max_leaf, leaf7) = unsafe { (__cpuid(0).eax, __cpuid_count(7, 0)) };
-        max_leaf >= 7 && leaf7.edx & (1 << 22) != 0 && leaf7.edx & (1 << 24) != 0
+        let bit = |b: u32| max_leaf >= 7 && leaf7.edx & (1 << b) != 0;
+        (bit(22), bit(24))
     }
 
     #[cfg(target_os = "linux")]

@@ -21,7 +21,11 @@ pub mod dispatch;
 pub mod matmul;
 pub mod memory;
 pub mod output;
-#[doc(hidden)]
+// Test doubles: for the tests, examples and benches of the workspace (feature `test-support`),
+// never for the engine.
+#[cfg(any(test, feature = "test-support"))]
+pub mod test_support;
+#[cfg(any(test, feature = "test-support"))]
 pub mod test_values;
 
 pub use dispatch::Backend;

@@ -7,6 +7,7 @@ mod common;
 use std::path::PathBuf;
 
 use serde_json::Value;
+use vla_kernels::test_support::max_abs_diff;
 use vla_preprocess::*;
 
 fn fix(name: &str) -> PathBuf {
@@ -45,6 +46,7 @@ fn resize_with_pad_matches_openpi_client_exactly() {
         let expected = std::fs::read(fix(c["expected_hwc_u8"].as_str().unwrap())).unwrap();
         let got = resize_with_pad(&img, t, t).unwrap();
         assert_eq!((got.width, got.height), (t, t));
+        assert_eq!(got.data.len(), expected.len(), "{} -> {t}", c["input"]);
         let diffs = got
             .data
             .iter()
@@ -142,6 +144,7 @@ fn check_norm_case(c: &Value) {
     {
         let got = norm.normalize_state(&f32s(s)).unwrap();
         let want = f32s(e);
+        assert_eq!(got.len(), want.len(), "{}", c["dir"]);
         for (i, (g, w)) in got.iter().zip(&want).enumerate() {
             assert!(
                 g.to_bits() == w.to_bits(),
@@ -259,23 +262,12 @@ fn lerobot_resize_matches_resize_with_pad_torch() {
         let got = ImagePreprocessor::with_method(size, ResizeMethod::LerobotTorch)
             .process(&img)
             .unwrap();
-        assert_eq!(got.pixels.len(), want.len(), "{name}");
-        let worst = got
-            .pixels
-            .iter()
-            .zip(&want)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0f32, f32::max);
+        let worst = max_abs_diff(name, &got.pixels, &want);
         // An ulp of [0, 1] is 6e-8, twice that after `* 2 - 1`: allow a few.
         assert!(worst <= 5e-7, "{name} -> {size}: max |diff| {worst}");
         // Not what openpi_client's PIL resize gives, where the frame is resized at all.
         let pil = ImagePreprocessor::new(size).process(&img).unwrap();
-        let pil_diff = pil
-            .pixels
-            .iter()
-            .zip(&want)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0f32, f32::max);
+        let pil_diff = max_abs_diff(name, &pil.pixels, &want);
         assert_eq!(
             pil_diff > 1e-3,
             img.width != size || img.height != size,

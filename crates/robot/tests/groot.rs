@@ -8,6 +8,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::Tensor;
+use vla_kernels::test_support::max_abs_diff;
 use vla_robot::{
     ChunkRequest, ChunkRunner, Device, LoadOptions, Observation, Precision, RgbImage, RobotPolicy,
     Strategy,
@@ -76,13 +77,7 @@ fn frames_task_and_state_give_lerobots_actions_in_the_robots_units() {
         .predict_chunk(&observation(&reference), &ChunkRequest::PLAIN, Some(noise))
         .unwrap();
     let want = floats(&reference["robot_actions"]);
-    assert_eq!(chunk.actions.len(), want.len());
-    let diff = chunk
-        .actions
-        .iter()
-        .zip(&want)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0f32, f32::max);
+    let diff = max_abs_diff("GR00T robot actions", &chunk.actions, &want);
     println!("GR00T robot actions vs lerobot's pipeline: max |Δ| {diff:.2e}");
     assert!(diff <= 1e-4, "max |Δ| {diff:e}");
     // The constant action dimension (min = max) comes back as its min, as lerobot returns it.
@@ -136,16 +131,12 @@ fn the_capture_is_the_self_attention_blocks_action_rows_over_state_future_and_ac
     let all = floats(&reference["self_attention"]);
     let step_block = self_blocks * heads * tokens * tokens;
     let step2 = &all[2 * step_block..3 * step_block];
-    let mut diff = 0.0f32;
-    for (bh, rows) in step2.chunks_exact(tokens * tokens).enumerate() {
-        let want = &rows[(tokens - horizon) * tokens..];
-        let got = &capture.weights[bh * horizon * tokens..(bh + 1) * horizon * tokens];
-        diff = want
-            .iter()
-            .zip(got)
-            .map(|(a, b)| (a - b).abs())
-            .fold(diff, f32::max);
-    }
+    // The reference's action rows of each (block, head), in the capture's order.
+    let want: Vec<f32> = step2
+        .chunks_exact(tokens * tokens)
+        .flat_map(|rows| rows[(tokens - horizon) * tokens..].iter().copied())
+        .collect();
+    let diff = max_abs_diff("captured action rows", &capture.weights, &want);
     println!("captured action rows vs lerobot's self-attention: max |Δ| {diff:.2e}");
     assert!(diff <= 1e-5, "max |Δ| {diff:e}");
     // GR00T's cross-attention rides along for dumps.

@@ -12,6 +12,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::Tensor;
+use vla_kernels::test_support::max_abs_diff;
 use vla_robot::{
     load_image, ChunkRequest, Device, LoadOptions, Observation, Precision, PromptFormat,
     RobotPolicy,
@@ -31,12 +32,10 @@ fn floats(t: &Tensor) -> Vec<f32> {
     t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
 }
 
+/// max |a − b|, panicking on a NaN or an infinity on either side or a length mismatch.
+#[track_caller]
 fn max_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
+    max_abs_diff("actions", a, b) as f32
 }
 
 const TASK: &str = "put the_red block\nin the bowl  ";

@@ -4,6 +4,7 @@
 //! connect unchanged. No async runtime: std threads + sync `tungstenite`.
 //!
 //! ```no_run
+//! # // FakePolicy: feature `test-support` (this crate's tests, examples and doctests have it).
 //! use vla_server::{serve, FakePolicy, ServeConfig, ShutdownHandle};
 //! let shutdown = ShutdownHandle::new();
 //! shutdown.install_signal_handler()?;
@@ -12,6 +13,9 @@
 //! ```
 
 pub mod codec;
+/// A deterministic stand-in policy for tests, examples and client bring-up (feature
+/// `test-support`; not part of the API).
+#[cfg(feature = "test-support")]
 pub mod fake;
 mod health;
 pub mod observation;
@@ -19,6 +23,7 @@ pub mod protocol;
 mod server;
 
 pub use codec::{DType, NdArray, Value};
+#[cfg(feature = "test-support")]
 pub use fake::FakePolicy;
 pub use observation::{Image, ImageLayout, ObservationError, WireObservation};
 pub use protocol::{close_code, InputFeature, Metadata, PolicyReply, RequestError, ServedPolicy};

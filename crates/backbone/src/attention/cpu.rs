@@ -107,18 +107,12 @@ mod tests {
         }
     }
 
-    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+    /// max |a − b|, failing on a NaN or an infinity on either side (a tensor `max` may drop
+    /// NaN) and on unequal shapes.
+    fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
         assert_eq!(a.dims(), b.dims());
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar()
-            .unwrap()
+        let flat = |t: &Tensor| -> Vec<f32> { t.flatten_all().unwrap().to_vec1().unwrap() };
+        vla_kernels::test_support::max_abs_diff("attention", &flat(a), &flat(b))
     }
 
     /// Grouped heads, a block shared by every batch row beside per-row blocks, an empty

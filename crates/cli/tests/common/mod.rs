@@ -65,12 +65,10 @@ pub fn json_actions(json: &serde_json::Value) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// The largest |a − b| over two equally long, non-empty action lists.
+/// The largest |a − b| over two equally long, non-empty action lists
+/// (`vla_kernels::test_support::max_abs_diff`): panics on a NaN or an infinity on either side,
+/// where a fold with `f32::max` would drop a NaN and pass.
+#[track_caller]
 pub fn max_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    assert!(!a.is_empty());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0f32, f32::max)
+    vla_kernels::test_support::max_abs_diff("actions", a, b) as f32
 }

@@ -120,36 +120,14 @@ pub fn values(t: &Tensor) -> Vec<f32> {
     t.flatten_all().unwrap().to_vec1().unwrap()
 }
 
-/// max |a − b| in f64 (both sides widened exactly). Panics when the lengths differ or when a
-/// value on either side is NaN or infinite: a fold with `max` would drop a NaN (`max(x, NaN)`
-/// is `x`), so the check is explicit.
-pub fn max_abs_diff<A: Copy + Into<f64>, B: Copy + Into<f64>>(what: &str, a: &[A], b: &[B]) -> f64 {
-    try_max_abs_diff(a, b).unwrap_or_else(|e| panic!("{what}: {e}"))
-}
-
-/// [`max_abs_diff`], the failures as errors.
-pub fn try_max_abs_diff<A: Copy + Into<f64>, B: Copy + Into<f64>>(
-    a: &[A],
-    b: &[B],
-) -> Result<f64, String> {
-    if a.len() != b.len() {
-        return Err(format!("lengths differ: {} and {}", a.len(), b.len()));
-    }
-    let mut max = 0.0f64;
-    for (i, (&x, &y)) in a.iter().zip(b).enumerate() {
-        let (x, y): (f64, f64) = (x.into(), y.into());
-        if !(x.is_finite() && y.is_finite()) {
-            return Err(format!("element {i} is not finite ({x} and {y})"));
-        }
-        let d = (x - y).abs();
-        if d > max {
-            max = d;
-        }
-    }
-    Ok(max)
-}
+/// max |got − want| in f64 (both sides widened exactly), the workspace's one comparison:
+/// panics when the lengths differ, both are empty, or a value on either side is NaN or
+/// infinite — a fold with `max` would drop a NaN (`max(x, NaN)` is `x`). Its own tests:
+/// `vla_kernels::test_support`.
+pub use vla_kernels::test_support::max_abs_diff;
 
 /// [`max_abs_diff`] of two f32 slices, as f32.
+#[track_caller]
 pub fn max_diff(got: &[f32], want: &[f32]) -> f32 {
     max_abs_diff("max_diff", got, want) as f32
 }

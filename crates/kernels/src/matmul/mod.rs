@@ -54,19 +54,8 @@ pub use packed::{
     matmul_f32_packed, Strided,
 };
 
-/// `y (m × n) = x (m × k) · wᵀ`, `w` is (n × k) f32, all row-major; `bias` (n) is added.
-pub fn matmul_f32(
-    x: &[f32],
-    w: &[f32],
-    bias: Option<&[f32]>,
-    y: &mut [f32],
-    m: usize,
-    n: usize,
-    k: usize,
-) {
-    matmul_f32_with(Backend::detect_f32(), x, w, bias, y, m, n, k)
-}
-
+/// `y (m × n) = x (m × k) · wᵀ`, `w` is (n × k) f32, all row-major; `bias` (n) is added; on
+/// `backend`'s tiles, or the best the machine has below it ([`Backend::usable`]).
 #[allow(clippy::too_many_arguments)]
 pub fn matmul_f32_with(
     backend: Backend,

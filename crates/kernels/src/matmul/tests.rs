@@ -1,6 +1,8 @@
 //! The kernels against a triple loop in f64, and the paths against each other.
 
 use super::*;
+use crate::cpu::CpuLevel;
+use crate::test_support::{levels_of_this_arch, max_abs_diff, not_run, why_not_here};
 
 /// Deterministic values in [-1, 1).
 fn values(len: usize, seed: u64) -> Vec<f32> {
@@ -42,46 +44,77 @@ const SHAPES: &[(usize, usize, usize)] = &[
     (64, 1, 32),
 ];
 
-fn max_err(got: &[f32], want: &[f64], k: usize) -> f64 {
+/// max |got − want| / k, failing on a NaN or an infinity (the outputs start NaN, so an element
+/// a kernel never writes fails here) and on a length mismatch.
+#[track_caller]
+fn max_err(what: &str, got: &[f32], want: &[f64], k: usize) -> f64 {
     // f32 summation of k products of magnitude ≤ 1 errs by at most ~k·ε·Σ|terms|: scale
     // the tolerance with k. A wrong index or a missed tail errs by O(1).
-    let scale = k as f64;
-    got.iter()
-        .zip(want)
-        .map(|(&g, &r)| (g as f64 - r).abs() / scale)
-        .fold(0.0, f64::max)
+    max_abs_diff(what, got, want) / k.max(1) as f64
+}
+
+/// The kernel of each level (`None`: the level has none of its own for these weights).
+fn backend_of(level: CpuLevel, bf16_weights: bool) -> Option<Backend> {
+    Some(match level {
+        CpuLevel::Scalar => Backend::Scalar,
+        CpuLevel::Neon => Backend::Neon,
+        CpuLevel::Avx2 => Backend::Avx2,
+        CpuLevel::Avx512 => Backend::Avx512,
+        CpuLevel::Avx512Bf16 if bf16_weights => Backend::Avx512Bf16,
+        CpuLevel::Amx if bf16_weights => Backend::Amx,
+        _ => return None,
+    })
+}
+
+/// After a test ran `ran` (the kernels that computed, as `usable` resolved them): every level
+/// this CPU has within the `VLA_CPU` cap ran its own kernel, and each one it lacks printed
+/// `NOT RUN` (and is not counted).
+fn every_level_ran(test: &str, ran: &[Backend], bf16_weights: bool) {
+    for level in levels_of_this_arch() {
+        let Some(backend) = backend_of(level, bf16_weights) else {
+            continue;
+        };
+        match why_not_here(level) {
+            Some(why) => {
+                not_run(level, &why, test);
+                assert!(!ran.contains(&backend), "{test}: {backend:?} ran: {why}?");
+            }
+            None => assert!(ran.contains(&backend), "{test}: {backend:?} never ran"),
+        }
+    }
 }
 
 /// The kernel tests below run every kernel in `available_*`: those lists must hold every
-/// kernel this CPU has within the `VLA_CPU` cap, or a kernel would go untested.
+/// kernel this CPU has within the `VLA_CPU` cap (each resolving to itself, not to another), or
+/// a kernel would go untested; and none it lacks.
 #[test]
 fn the_tests_cover_every_kernel_this_cpu_has() {
-    use crate::cpu::{cpu_cap, CpuLevel};
-    let cap = cpu_cap().unwrap_or(CpuLevel::Amx);
     let (f32s, bf16s) = (Backend::available_f32(), Backend::available_bf16());
+    for level in levels_of_this_arch() {
+        let here = why_not_here(level);
+        for (bf16_weights, list) in [(false, &f32s), (true, &bf16s)] {
+            let Some(backend) = backend_of(level, bf16_weights) else {
+                continue;
+            };
+            assert_eq!(
+                list.contains(&backend),
+                here.is_none(),
+                "{backend:?} (bf16 weights: {bf16_weights}): {here:?}"
+            );
+            if here.is_none() {
+                assert_eq!(backend.usable(), backend);
+            }
+        }
+        if let Some(why) = here {
+            not_run(level, &why, "kernel lists");
+        }
+    }
     assert!(f32s.contains(&Backend::Scalar) && bf16s.contains(&Backend::Scalar));
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::is_x86_feature_detected as has;
-        if cap >= CpuLevel::Avx2 && has!("avx2") && has!("fma") {
-            assert!(f32s.contains(&Backend::Avx2) && bf16s.contains(&Backend::Avx2));
-        }
-        let avx512 = has!("avx512f") && has!("avx512bw") && has!("avx512vl") && has!("avx512dq");
-        if cap >= CpuLevel::Avx512 && avx512 {
-            assert!(f32s.contains(&Backend::Avx512) && bf16s.contains(&Backend::Avx512));
-        }
-        if cap >= CpuLevel::Avx512Bf16 && avx512 && has!("avx512bf16") {
-            assert!(bf16s.contains(&Backend::Avx512Bf16));
-        }
-    }
-    #[cfg(target_arch = "aarch64")]
-    if cap >= CpuLevel::Neon {
-        assert!(f32s.contains(&Backend::Neon) && bf16s.contains(&Backend::Neon));
-    }
 }
 
 #[test]
 fn f32_kernels_match_the_triple_loop() {
+    let mut ran = Vec::new();
     for &(m, n, k) in SHAPES {
         let x = values(m * k, 1 + m as u64);
         let w = values(n * k, 2 + n as u64);
@@ -95,9 +128,12 @@ fn f32_kernels_match_the_triple_loop() {
             k,
         );
         for backend in Backend::available_f32() {
+            // The kernel that runs is the one asked for, not a lower one in its place.
+            assert_eq!(backend.usable(), backend);
+            ran.push(backend);
             let mut y = vec![f32::NAN; m * n];
             matmul_f32_with(backend, &x, &w, Some(&bias), &mut y, m, n, k);
-            let err = max_err(&y, &want, k);
+            let err = max_err(&format!("{backend:?} f32 ({m}, {n}, {k})"), &y, &want, k);
             assert!(
                 err < 1e-6,
                 "{backend:?} f32 ({m}, {n}, {k}): scaled error {err}"
@@ -105,16 +141,17 @@ fn f32_kernels_match_the_triple_loop() {
         }
         let mut y = vec![f32::NAN; m * n];
         matmul_f32_packed(&x, &w, Some(&bias), &mut y, m, n, k);
-        let err = max_err(&y, &want, k);
+        let err = max_err(&format!("packed f32 ({m}, {n}, {k})"), &y, &want, k);
         assert!(err < 1e-6, "packed f32 ({m}, {n}, {k}): scaled error {err}");
         let mut y = vec![f32::NAN; m * n];
         f32_gemm_crate_into(&x, &w, Some(&bias), Output::from(&mut y[..]), m, n, k);
-        let err = max_err(&y, &want, k);
+        let err = max_err(&format!("gemm crate f32 ({m}, {n}, {k})"), &y, &want, k);
         assert!(
             err < 1e-6,
             "gemm crate f32 ({m}, {n}, {k}): scaled error {err}"
         );
     }
+    every_level_ran("f32 kernels", &ran, false);
 }
 
 /// Shapes that cross every block edge of our AVX2 packed GEMM (its activation blocks, K panels
@@ -135,8 +172,8 @@ const PACKED_AVX2_SHAPES: &[(usize, usize, usize)] = {
 #[test]
 fn our_avx2_packed_gemm_matches_the_triple_loop() {
     use packed_avx2::{gemm_into, Weights};
-    if !Backend::available_f32().contains(&Backend::Avx2) {
-        eprintln!("skipped: this CPU (or VLA_CPU) has no AVX2 + FMA");
+    if let Some(why) = why_not_here(CpuLevel::Avx2) {
+        not_run(CpuLevel::Avx2, &why, "our packed AVX2 GEMM");
         return;
     }
     for &(m, n, k) in SHAPES.iter().chain(PACKED_AVX2_SHAPES) {
@@ -155,7 +192,12 @@ fn our_avx2_packed_gemm_matches_the_triple_loop() {
             n,
             k,
         );
-        let err = max_err(&y, &want, k);
+        let err = max_err(
+            &format!("our packed AVX2 f32 ({m}, {n}, {k})"),
+            &y,
+            &want,
+            k,
+        );
         assert!(
             err < 1e-6,
             "our packed AVX2 f32 ({m}, {n}, {k}): scaled error {err}"
@@ -177,7 +219,12 @@ fn our_avx2_packed_gemm_matches_the_triple_loop() {
             n,
             k,
         );
-        let err = max_err(&y, &want, k);
+        let err = max_err(
+            &format!("our packed AVX2 bf16 ({m}, {n}, {k})"),
+            &y,
+            &want,
+            k,
+        );
         assert!(
             err < 1e-6,
             "our packed AVX2 bf16 ({m}, {n}, {k}): scaled error {err}"
@@ -187,6 +234,7 @@ fn our_avx2_packed_gemm_matches_the_triple_loop() {
 
 #[test]
 fn bf16_kernels_match_the_triple_loop_on_rounded_inputs() {
+    let mut ran = Vec::new();
     for &(m, n, k) in SHAPES {
         let x = values(m * k, 11 + k as u64);
         let w: Vec<bf16> = values(n * k, 12 + m as u64)
@@ -199,9 +247,11 @@ fn bf16_kernels_match_the_triple_loop_on_rounded_inputs() {
         let wr: Vec<f64> = w.iter().map(|v| v.to_f64()).collect();
         let want = reference(&xr, &wr, None, m, n, k);
         for backend in Backend::available_bf16() {
+            assert_eq!(backend.usable(), backend);
+            ran.push(backend);
             let mut y = vec![f32::NAN; m * n];
             matmul_bf16_with(backend, &x, &w, None, &mut y, m, n, k);
-            let err = max_err(&y, &want, k);
+            let err = max_err(&format!("{backend:?} bf16 ({m}, {n}, {k})"), &y, &want, k);
             assert!(
                 err < 1e-6,
                 "{backend:?} bf16 ({m}, {n}, {k}): scaled error {err}"
@@ -210,7 +260,7 @@ fn bf16_kernels_match_the_triple_loop_on_rounded_inputs() {
         // The linear layers' many-row entry point (on AVX2 our packed GEMM, which rounds x).
         let mut y = vec![f32::NAN; m * n];
         bf16_packed_into(&x, &w, None, Output::from(&mut y[..]), m, n, k);
-        let err = max_err(&y, &want, k);
+        let err = max_err(&format!("bf16_packed_into ({m}, {n}, {k})"), &y, &want, k);
         assert!(
             err < 1e-6,
             "bf16_packed_into ({m}, {n}, {k}): scaled error {err}"
@@ -221,13 +271,19 @@ fn bf16_kernels_match_the_triple_loop_on_rounded_inputs() {
             let mut y = vec![f32::NAN; m * n];
             let out = Output::from(&mut y[..]);
             packed::bf16_packed_in_blocks(&x, &w, None, out, m, n, k, block);
-            let err = max_err(&y, &want, k);
+            let err = max_err(
+                &format!("packed bf16 in blocks of {block:?} ({m}, {n}, {k})"),
+                &y,
+                &want,
+                k,
+            );
             assert!(
                 err < 1e-6,
                 "packed bf16 in blocks of {block:?} ({m}, {n}, {k}): scaled error {err}"
             );
         }
     }
+    every_level_ran("bf16 kernels", &ran, true);
 }
 
 /// Weights repacked once give the very sums of the per-call repacking — on AMX tiles where
@@ -237,6 +293,12 @@ fn bf16_kernels_match_the_triple_loop_on_rounded_inputs() {
 fn prepacked_bf16_weights_give_the_same_sums() {
     let amx = AmxWeights::new(&[bf16::ZERO; 16], 1, 16).is_some();
     assert_eq!(amx, Backend::detect_bf16() == Backend::Amx);
+    assert_eq!(amx, why_not_here(CpuLevel::Amx).is_none());
+    if let Some(why) = why_not_here(CpuLevel::Amx) {
+        // Without AMX nothing is repacked: there is no second path to compare.
+        not_run(CpuLevel::Amx, &why, "prepacked AMX weights");
+        return;
+    }
     for &(m, n, k) in SHAPES
         .iter()
         .chain(&[(50, 48, 4100), (17, 80, 2048), (33, 100, 70)])
@@ -249,16 +311,17 @@ fn prepacked_bf16_weights_give_the_same_sums() {
         let bias = values(n, 23);
         let mut want = vec![f32::NAN; m * n];
         matmul_bf16(&x, &w, Some(&bias), &mut want, m, n, k);
-        let Some(packed) = AmxWeights::new(&w, n, k) else {
-            continue;
-        };
+        let packed = AmxWeights::new(&w, n, k).expect("AMX repacks");
         let mut got = vec![f32::NAN; m * n];
         matmul_bf16_prepacked(&x, &w, &packed, Some(&bias), &mut got, m, n, k);
+        // Every element written (finite: the buffers start NaN), and bit for bit the same.
+        let what = format!("prepacked ({m}, {n}, {k})");
+        assert_eq!(max_abs_diff(&what, &got, &want), 0.0, "{what}");
         let same = got
             .iter()
             .zip(&want)
             .all(|(a, b)| a.to_bits() == b.to_bits());
-        assert!(same, "prepacked ({m}, {n}, {k}) differs");
+        assert!(same, "{what} differs");
     }
 }
 
@@ -290,8 +353,13 @@ fn vector_bf16_rounding_equals_the_scalar_one() {
     ];
     bits.extend((0..100_003u32).map(|i| i.wrapping_mul(2_654_435_761)));
     let src: Vec<f32> = bits.iter().map(|&b| f32::from_bits(b)).collect();
-    use crate::cpu::CpuLevel;
     for level in [CpuLevel::Scalar, CpuLevel::Avx2, CpuLevel::Avx512] {
+        // `round_into_bf16_at` falls back to a lower level the CPU has: that would test the
+        // lower one twice and claim this one.
+        if let Some(why) = why_not_here(level) {
+            not_run(level, &why, "vector bf16 rounding");
+            continue;
+        }
         for len in [0, 1, 7, 8, 9, 15, 16, 17, src.len()] {
             let mut got = vec![bf16::ZERO; len];
             crate::bf16::round_into_bf16_at(level, &src[..len], &mut got);
