@@ -26,10 +26,10 @@ pub fn reference_f32(name: &str, key: &str) -> (Vec<usize>, Vec<f32>) {
     (view.shape().to_vec(), values)
 }
 
+/// max |a − b| (`vla_kernels::test_support::max_abs_diff`): panics on a NaN or an infinity on
+/// either side, a length mismatch or two empty slices, where a fold with `f32::max` would drop
+/// a NaN and pass.
+#[track_caller]
 pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len(), "compared buffers differ in length");
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
+    vla_kernels::test_support::max_abs_diff("max_abs_diff", a, b) as f32
 }
