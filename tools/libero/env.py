@@ -230,6 +230,41 @@ class LiberoEnv:
         self.env.close()
 
 
+def rollout(env: LiberoEnv, episode: int, infer, replan_steps: int = REPLAN_STEPS, max_steps: int | None = None) -> dict:
+    """One episode with openpi's example loop: reset to initial state `episode`, the 10 dummy
+    steps, then up to `max_steps` (default: the suite's) policy steps; when the action plan is
+    empty, `infer(observation(obs, prompt))` (e.g. `WebsocketClientPolicy.infer`) and its
+    reply's `actions[:replan_steps]` are queued; success is the env's `done`. Renders only on
+    the steps whose observation is sent (the last settling step, and each step that empties
+    the plan). An exception from the policy or the env ends the episode as a failure, as in
+    the example (its message is in the result)."""
+    import collections
+
+    max_steps = env.max_steps if max_steps is None else max_steps
+    env.reset(episode)
+    obs = None
+    for t in range(NUM_STEPS_WAIT):
+        obs, _, _, _ = env.step(DUMMY_ACTION, render=t == NUM_STEPS_WAIT - 1)
+    plan = collections.deque()
+    steps = requests = 0
+    error = None
+    try:
+        while steps < max_steps:
+            if not plan:
+                chunk = infer(observation(obs, env.prompt))["actions"]
+                requests += 1
+                assert len(chunk) >= replan_steps, f"replan every {replan_steps} steps, but the chunk has {len(chunk)}"
+                plan.extend(chunk[:replan_steps])
+            action = np.asarray(plan.popleft())
+            obs, _, done, _ = env.step(action.tolist(), render=not plan and steps + 1 < max_steps)
+            if done:
+                return {"success": True, "steps": steps + 1, "requests": requests, "error": None}
+            steps += 1
+    except Exception as e:  # noqa: BLE001 - the example logs and ends the episode
+        error = f"{type(e).__name__}: {e}"
+    return {"success": False, "steps": steps, "requests": requests, "error": error}
+
+
 def _main():
     """Time a few steps: python env.py [suite] [task] [steps]."""
     import sys

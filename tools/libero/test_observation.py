@@ -130,7 +130,7 @@ def test_render_on_request_mid_episode(pairs):
             assert not set(lenv.IMAGE_KEYS) & set(got)
     for k in lenv.IMAGE_KEYS:
         np.testing.assert_array_equal(got[k], ref[k])
-    o_got, o_ref = lenv.observation(got, p.task), None
+    o_got = lenv.observation(got, p.task)
     for key, cam in (("observation/image", "agentview_image"), ("observation/wrist_image", "robot0_eye_in_hand_image")):
         np.testing.assert_array_equal(o_got[key], _expected_image(ref[cam]))
 
@@ -193,3 +193,75 @@ def test_smoke_dummy_steps():
         assert e.max_steps == 220 and len(e.initial_states) == 50
     finally:
         e.close()
+
+
+class FakePolicy:
+    """A deterministic stand-in for the server: records what it was sent, answers chunks of
+    10 small moves that depend on the request count."""
+
+    def __init__(self):
+        self.sent = []
+
+    def infer(self, element):
+        self.sent.append(element)
+        k = len(self.sent)
+        a = np.zeros((10, 7))
+        a[:, 0] = 0.3 * (-1) ** k
+        a[:, 2] = -0.2
+        a[:, 6] = 1.0 if k % 2 else -1.0
+        return {"actions": a}
+
+
+def test_rollout_sends_what_the_example_sends():
+    """rollout() against the example's loop run on the stock env (rendering every step): the
+    same observations sent at the same steps. 12 policy steps, replanning every 5: 3 requests."""
+    import collections
+
+    task_id, max_steps = 0, 12
+    ours = lenv.LiberoEnv(SUITE, task_id)
+    stock = lenv.make_stock_env(ours.task)
+    try:
+        # The example's loop (main.py, eval_libero), on the stock env.
+        ref_policy = FakePolicy()
+        stock.reset()
+        obs = stock.set_init_state(ours.initial_states[0])
+        plan, t, sent_ref = collections.deque(), 0, []
+        while t < max_steps + lenv.NUM_STEPS_WAIT:
+            if t < lenv.NUM_STEPS_WAIT:
+                obs, _, done, _ = stock.step(lenv.DUMMY_ACTION)
+                t += 1
+                continue
+            if not plan:
+                state = np.concatenate((obs["robot0_eef_pos"], _axisangle_scipy(obs["robot0_eef_quat"]), obs["robot0_gripper_qpos"]))
+                sent_ref.append((_expected_image(obs["agentview_image"]), _expected_image(obs["robot0_eye_in_hand_image"]), state))
+                plan.extend(ref_policy.infer(None)["actions"][: lenv.REPLAN_STEPS])
+            obs, _, done, _ = stock.step(plan.popleft().tolist())
+            if done:
+                break
+            t += 1
+        ref_final = obs
+
+        policy = FakePolicy()
+        renders, step = [], ours.step
+
+        def counting_step(action, render=False):
+            renders.append(render)
+            return step(action, render=render)
+
+        ours.step = counting_step
+        res = lenv.rollout(ours, 0, policy.infer, max_steps=max_steps)
+        # Rendered only where an observation is sent: last settling step, policy steps 4 and 9.
+        assert len(renders) == lenv.NUM_STEPS_WAIT + max_steps
+        assert [i for i, r in enumerate(renders) if r] == [9, 14, 19]
+        assert res == {"success": False, "steps": max_steps, "requests": 3, "error": None}
+        assert len(policy.sent) == len(sent_ref) == 3
+        for got, (img, wrist, state) in zip(policy.sent, sent_ref):
+            assert set(got) == EXAMPLE_KEYS and got["prompt"] == ours.task.language
+            np.testing.assert_array_equal(got["observation/image"], img)
+            np.testing.assert_array_equal(got["observation/wrist_image"], wrist)
+            np.testing.assert_allclose(got["observation/state"], state, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(ours.env.get_sim_state(), stock.get_sim_state())
+        np.testing.assert_array_equal(ours.env.env._get_observations()["robot0_eef_pos"], ref_final["robot0_eef_pos"])
+    finally:
+        ours.close()
+        stock.close()
