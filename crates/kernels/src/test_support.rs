@@ -184,8 +184,13 @@ pub fn why_not_here(level: CpuLevel) -> Option<String> {
 }
 
 /// Prints the one line of a level `test` did not run: `NOT RUN: <level>: <why> (<test>)`.
+/// Written to the process's stderr itself, not through `eprintln!`, which the test harness
+/// captures (and shows only for a failing test): a level that did not run shows in every log.
 pub fn not_run(level: CpuLevel, why: &str, test: &str) {
-    eprintln!("NOT RUN: {}: {why} ({test})", level_name(level));
+    use std::io::Write;
+    let line = format!("NOT RUN: {}: {why} ({test})\n", level_name(level));
+    // One write of the whole line, so that parallel tests do not interleave inside it.
+    let _ = std::io::stderr().lock().write_all(line.as_bytes());
 }
 
 /// Runs the test `name` (its path in this test binary, `module::test`) alone in a child of
