@@ -216,7 +216,7 @@ pub trait FamilyPolicy: Send {
     /// (rows × action_dim): the model's normalised space (rows × action_dim), relative
     /// actions re-anchored on this observation's state — what an RTC remainder given in the
     /// robot's units becomes.
-    fn from_robot(&self, actions: &[f32], observation: &Observation) -> Result<Vec<f32>>;
+    fn to_model(&self, actions: &[f32], observation: &Observation) -> Result<Vec<f32>>;
 }
 
 /// The slot of the camera a robot calls `name` (see [`CameraFeature::is_called`]).

@@ -289,7 +289,7 @@ impl FamilyPolicy for GrootPolicy {
         })
     }
 
-    fn from_robot(&self, actions: &[f32], _observation: &Observation) -> Result<Vec<f32>> {
+    fn to_model(&self, actions: &[f32], _observation: &Observation) -> Result<Vec<f32>> {
         let width = self.spec.action_width;
         Ok(match &self.processor {
             Some(p) => p.normalize_actions(actions, width),

@@ -193,7 +193,7 @@ impl FamilyPolicy for Pi05Policy {
         Ok(actions)
     }
 
-    fn from_robot(&self, actions: &[f32], observation: &Observation) -> Result<Vec<f32>> {
+    fn to_model(&self, actions: &[f32], observation: &Observation) -> Result<Vec<f32>> {
         let action_dim = self.spec.action_dim;
         let mut actions = actions.to_vec();
         if let Some(relative) = &self.relative_actions {

@@ -10,8 +10,7 @@ mod common;
 use std::path::PathBuf;
 
 use candle_core::{Device, Tensor};
-use common::{fixture, max_abs_diff};
-use safetensors::SafeTensors;
+use common::{fixture, max_abs_diff, read_f32};
 use vla_core::rtc::{guidance_weight, prefix_weights, RtcGuide, RtcSettings, Schedule};
 use vla_core::{Precision, SampleOptions};
 use vla_pi05::{Pi05, RawInputs};
@@ -24,27 +23,20 @@ fn rtc_dir() -> PathBuf {
     fixture("rtc")
 }
 
+/// lerobot's outputs, by `<case>.<what>` key.
 struct Reference {
-    bytes: Vec<u8>,
+    path: PathBuf,
 }
 
 impl Reference {
     fn load() -> Self {
-        let bytes = std::fs::read(rtc_dir().join("raw.safetensors")).expect("rtc fixture");
-        Self { bytes }
+        Self {
+            path: rtc_dir().join("raw.safetensors"),
+        }
     }
 
     fn f32s(&self, key: &str) -> (Vec<usize>, Vec<f32>) {
-        let st = SafeTensors::deserialize(&self.bytes).expect("safetensors");
-        let view = st
-            .tensor(key)
-            .unwrap_or_else(|_| panic!("fixture has {key}"));
-        let values = view
-            .data()
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect();
-        (view.shape().to_vec(), values)
+        read_f32(&self.path, key)
     }
 }
 

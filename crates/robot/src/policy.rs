@@ -186,7 +186,7 @@ impl RobotPolicy {
                         actions.len()
                     )));
                 }
-                let model_space = self.family.from_robot(actions, observation)?;
+                let model_space = self.family.to_model(actions, observation)?;
                 let rows = model_space.len() / dim;
                 let remainder = Tensor::from_vec(model_space, (rows, dim), model.device())?;
                 Some(RtcGuide {

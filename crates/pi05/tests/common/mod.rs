@@ -14,10 +14,16 @@ pub fn fixture(name: &str) -> PathBuf {
 
 /// An f32 tensor of the reference file, with its shape.
 pub fn reference_f32(name: &str, key: &str) -> (Vec<usize>, Vec<f32>) {
-    let bytes =
-        std::fs::read(fixture(name).join("reference.safetensors")).expect("fixture readable");
+    read_f32(&fixture(name).join("reference.safetensors"), key)
+}
+
+/// An f32 tensor of any safetensors file, with its shape.
+pub fn read_f32(path: &std::path::Path, key: &str) -> (Vec<usize>, Vec<f32>) {
+    let bytes = std::fs::read(path).expect("fixture readable");
     let st = SafeTensors::deserialize(&bytes).expect("fixture is safetensors");
-    let view = st.tensor(key).expect("fixture tensor present");
+    let view = st
+        .tensor(key)
+        .unwrap_or_else(|_| panic!("fixture tensor {key} present"));
     let values = view
         .data()
         .chunks_exact(4)

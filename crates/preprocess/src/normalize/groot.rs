@@ -219,9 +219,11 @@ impl GrootProcessor {
                     Some(stats) => {
                         let lo = stats.min.get(i).copied().unwrap_or(0.0);
                         let hi = stats.max.get(i).copied().unwrap_or(0.0);
-                        match hi - lo {
-                            denom if denom == 0.0 => 0.0,
-                            denom => 2.0 * (x - lo) / denom - 1.0,
+                        let denom = hi - lo;
+                        if denom == 0.0 {
+                            0.0
+                        } else {
+                            2.0 * (x - lo) / denom - 1.0
                         }
                     }
                 })
