@@ -10,7 +10,8 @@ use autohorizon::strategy::{ChunkRequest, HorizonStrategy, PredictedChunk, Strat
 use candle_core::{Device, Tensor};
 use vla_core::{AttentionCapture, RtcGuide, SampleOptions};
 use vla_robot::{
-    strategy_chunk, Intervention, Model, Observation, Precision, RobotPolicy, StepSelection,
+    sample_chunks, strategy_chunk, Intervention, Model, Observation, Precision, RobotPolicy,
+    StepSelection,
 };
 
 use crate::checkpoint_args::CheckpointArgs;
@@ -263,9 +264,6 @@ fn infer_raw(
     }
     let noise = noise_for(args, raw.noise.clone(), samples, chunk, dim)?;
 
-    let started = Instant::now();
-    let encoded = model.encode(&raw.inputs)?;
-    let prefix_ms = started.elapsed().as_secs_f64() * 1e3;
     // The remainder is in the model's space here, as --inputs reports actions.
     let rtc = match (&args.remainder.rtc_prefix, args.remainder.rtc_delay) {
         (Some(path), Some(delay)) => {
@@ -284,18 +282,12 @@ fn infer_raw(
         intervention: args.intervention,
         rtc,
     };
-    let started = Instant::now();
-    let sample = model.sample(&encoded, &noise, &options)?;
-    let denoise_ms = started.elapsed().as_secs_f64() * 1e3;
-
-    let (_, chunk, dim) = sample.actions.dims3()?;
-    let rows: Vec<Vec<f32>> = sample
-        .actions
-        .flatten_all()?
-        .to_vec1::<f32>()?
-        .chunks_exact(chunk * dim)
-        .map(<[f32]>::to_vec)
-        .collect();
+    let sampled = sample_chunks(&*model, &raw.inputs, &noise, &options)?;
+    let (prefix_ms, denoise_ms) = (
+        sampled.encode_time.as_secs_f64() * 1e3,
+        sampled.sample_time.as_secs_f64() * 1e3,
+    );
+    let (rows, sample) = (sampled.rows, sampled.sample);
     let predicted = strategy_chunk(rows, dim, sample.attention.as_ref(), request)?;
     let (cameras, context) = model.context_keys();
     Ok(Outcome {

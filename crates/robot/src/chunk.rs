@@ -3,9 +3,53 @@
 //! step's action self-attention when the strategy reads attention, the samples when it
 //! compares them.
 
+use std::time::{Duration, Instant};
+
 use autohorizon::attention::{Attention, CaptureShape};
 use autohorizon::strategy::{ChunkRequest, PredictedChunk};
-use vla_core::{AttentionCapture, PolicyError};
+use candle_core::Tensor;
+use vla_core::family::{ModelInputs, ModelSample, Network};
+use vla_core::{AttentionCapture, PolicyError, SampleOptions};
+
+/// One observation through any family's network: encoded once, `noise`'s rows sampled from it.
+pub struct SampledChunks {
+    /// Each sampled chunk in the model's space (chunk × action width).
+    pub rows: Vec<Vec<f32>>,
+    /// The sample (its actions tensor, attention and capture time).
+    pub sample: ModelSample,
+    pub encode_time: Duration,
+    pub sample_time: Duration,
+}
+
+/// Encodes `inputs` and samples one chunk per row of `noise` (B, chunk, action width): the one
+/// path of `RobotPolicy` and of `vla infer --inputs`.
+pub fn sample_chunks(
+    model: &dyn Network,
+    inputs: &ModelInputs,
+    noise: &Tensor,
+    options: &SampleOptions,
+) -> Result<SampledChunks, PolicyError> {
+    let started = Instant::now();
+    let encoded = model.encode(inputs)?;
+    let encode_time = started.elapsed();
+    let started = Instant::now();
+    let sample = model.sample(&encoded, noise, options)?;
+    let sample_time = started.elapsed();
+    let (_, chunk, width) = sample.actions.dims3()?;
+    let rows = sample
+        .actions
+        .flatten_all()?
+        .to_vec1::<f32>()?
+        .chunks_exact(chunk * width)
+        .map(<[f32]>::to_vec)
+        .collect();
+    Ok(SampledChunks {
+        rows,
+        sample,
+        encode_time,
+        sample_time,
+    })
+}
 
 /// The chunk `request` asked for: `samples` are the sampled chunks (chunk × action_dim each,
 /// at least one), `capture` the attention recorded while sampling them.

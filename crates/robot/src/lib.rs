@@ -20,7 +20,7 @@ pub mod family;
 pub mod openpi;
 pub mod policy;
 
-pub use chunk::{horizon_attention, mean_of_samples, strategy_chunk};
+pub use chunk::{horizon_attention, mean_of_samples, sample_chunks, strategy_chunk, SampledChunks};
 pub use family::{family_of, Model, FAMILIES};
 pub use openpi::{model_name, OpenpiPolicy};
 pub use policy::{RobotChunk, RobotPolicy};

@@ -18,7 +18,7 @@ use vla_core::{
     StepSelection,
 };
 
-use crate::chunk::{mean_of_samples, strategy_chunk};
+use crate::chunk::{mean_of_samples, sample_chunks, strategy_chunk};
 use crate::family::family_of;
 use vla_core::family::{FamilyPolicy, LoadOptions, ModelInputs, Network, Observation, PolicySpec};
 
@@ -202,15 +202,13 @@ impl RobotPolicy {
             intervention: self.intervention,
             rtc,
         };
-        let encoded = model.encode(&inputs)?;
-        let sample = model.sample(&encoded, &noise, &options)?;
-
-        let (_, chunk, width) = sample.actions.dims3()?;
-        let raw = sample.actions.flatten_all()?.to_vec1::<f32>()?;
-        let samples = raw
-            .chunks_exact(chunk * width)
+        let sampled = sample_chunks(model, &inputs, &noise, &options)?;
+        let samples = sampled
+            .rows
+            .iter()
             .map(|row| self.family.to_robot(row, observation))
             .collect::<Result<Vec<_>>>()?;
+        let sample = sampled.sample;
         Ok(RobotChunk {
             actions: mean_of_samples(&samples),
             action_dim: spec.action_dim,
