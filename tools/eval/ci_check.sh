@@ -4,7 +4,10 @@
 # checkpoint; checks the replies' horizons, that the client executed exactly them, the
 # report files, and that at least one episode succeeded (seeded, so deterministic). A second,
 # one-episode run covers the other protocols: synchronous latency (the stalled ticks), the
-# probe (every chunk executed whole, compared with the expert) and an intervention cell.
+# probe (every chunk executed whole, compared with the expert) and an intervention cell. A third,
+# one-episode run of 40 ticks covers the asynchronous protocol end to end (--async-delay 4: RTC
+# prefix and delay sent to `vla serve --rtc-*`, stale rows dropped, the horizon trigger, and
+# weighted_average under the threshold trigger).
 #
 #   tools/eval/ci_check.sh PATH/TO/vla [MODEL_DIR]
 set -euo pipefail
@@ -57,3 +60,38 @@ print("eval ci_check protocols: OK")
 PYEOF
 grep -q "Probe: does the horizon" "$PROTO/report.md"
 test -s "$OUT-short/report.md" && test -s "$OUT-short/static_curve.png" && test -s "$OUT-short/horizons.png"
+ASYNC="$(dirname "$OUT")/async"
+VLA="$VLA" MODEL="$MODEL" OUT="$ASYNC" "$ROOT/tools/eval/run_suite.sh" --tasks push-v3 --episodes 1 \
+    --max-steps 40 --async-delay 4 --strategies autohorizon+rtc/horizon-da static:16+weighted_average/threshold:0.5
+"$PY" - "$ASYNC/results.json" <<'PYEOF'
+import json, sys
+r = json.load(open(sys.argv[1]))
+p = r["meta"]["chunk"]
+for key in ["push-v3|autohorizon+rtc/horizon-da", "push-v3|static:16+weighted_average/threshold:0.5"]:
+    (e,) = r["cells"][key]["episodes_data"]
+    ch = e["async_chunks"]
+    assert len(ch) >= 2 and ch[0]["warm_start"] and not any(c["warm_start"] for c in ch[1:]), key
+    # every tick executes one action: from a chunk's queue, or the held pose when it ran dry
+    assert sum(c["executed"] + c["late_ticks"] for c in ch) == e["steps"], (key, e["steps"])
+    for a, b in zip(ch, ch[1:]):
+        assert b["delay"] == b["wall_ticks"] + 4 and b["wall_ticks"] >= 1, b
+        assert b["arrival_tick"] - b["request_tick"] == b["delay"], b
+        assert b["request_tick"] >= a["arrival_tick"], "one request in flight at a time"
+        # index alignment by timestep: the rows that ran during inference are stale
+        if a["late_ticks"] == 0:
+            assert b["stale"] == b["delay"], b
+        else:  # held ticks do not advance the timestep: the robot resumes where it stopped
+            assert b["stale"] < b["delay"], b
+        assert 1 <= b["horizon"] <= p and b["stale"] + b["executed"] <= p, b
+    guided = [c for c in ch[1:] if c["guide_rows"] is not None]
+    if "+rtc" in key:
+        assert len(guided) == len(ch) - 1, "every RTC request carries the remainder"
+        assert all(1 <= c["guide_rows"] <= p and c["guide_delay"] >= 1 for c in guided), guided
+        assert all(c["velocity_jump"] is not None and c["velocity_jump"] >= 0 for c in ch[2:]), ch
+    else:
+        assert not guided, "no guide outside RTC"
+        assert all(c["request_index"] >= 0 for c in ch), ch
+print("eval ci_check async: OK (" + ", ".join(
+    f"{k.split('|')[1]} {len(r['cells'][k]['episodes_data'][0]['async_chunks'])} chunks" for k in r["cells"]) + ")")
+PYEOF
+grep -q "Asynchronous execution" "$ASYNC/report.md"

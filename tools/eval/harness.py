@@ -15,12 +15,18 @@ and server inference time (ms), the hand-to-object distance at each request (fre
 contact), and joint-velocity smoothness of the Sawyer's 7 arm joints (velocity v_t = Δq/dt per env step; `vel_mean` = mean ‖v_t‖, `jerk_mean` = mean ‖v_t − v_{t−1}‖/dt,
 lower is smoother).
 
-Two protocols beyond the default (instant inference):
+Three protocols beyond the default (instant inference):
 * `--latency D` (synchronous client, the way openpi's runtime drives a robot): every chunk
   request costs D control ticks during which the simulator advances with the arm holding still
   (zero hand displacement, the last gripper command); those ticks count against --max-steps,
   which is then a wall-clock budget. Small horizons pay D ticks per replan, as a real robot
   stalls while the policy computes.
+* `--async-delay D` (asynchronous client, the engine's `autohorizon::AsyncRunner` and lerobot's
+  async inference): the arm keeps executing the current chunk while the next is computed; the
+  reply is merged ceil(round trip / 12.5 ms) + D ticks after its request. Cells are
+  `SERVER_STRATEGY+OVERLAP/TRIGGER` (`static:16+weighted_average/threshold:0.5`,
+  `autohorizon+rtc/horizon-da`); `run_episode_async` has the rules, tools/eval/README.md the
+  differences from the runner, docs/real-time.md the measurements.
 * `--probe`: execute every chunk whole, whatever the strategy said, and record for each action
   index how far the executed action is from Meta-World's scripted expert at the state it was
   executed in. With `--strategies autohorizon` this tests the paper's premise directly: does the
@@ -35,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import re
 import subprocess
@@ -66,11 +73,13 @@ def default_strategies(p: int) -> list[str]:
 class Server:
     """`vla serve` on a free port; stderr forwarded to a log file."""
 
-    def __init__(self, vla: str, model: str, strategy: str, seed: int, log: Path):
-        strategy, _, intervention = strategy.partition("@")
+    def __init__(self, vla: str, model: str, strategy: str, seed: int, log: Path, rtc: list[str] | None = None):
+        strategy, _, intervention = strategy.partition("+")[0].partition("@")
         cmd = [vla, "serve", "--model", model, "--strategy", strategy, "--seed", str(seed), "--port", "0"]
         if intervention:
             cmd += ["--intervention", intervention]
+        if rtc:
+            cmd += rtc
         self.log = open(log, "w")
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.PIPE, text=True)
         self.port = None
@@ -180,12 +189,233 @@ def run_episode(policy, env: mwenv.Env, seed: int, max_steps: int, latency: int 
     return ep
 
 
+# --- asynchronous protocol (`--async-delay D`) -------------------------------------------------
+# The engine's AsyncRunner rules (crates/horizon/README.md, "Real-time execution"), emulated
+# deterministically in ticks: the simulator is paused while the server computes, and the reply
+# is merged `delay` ticks after the request, delay = ceil(round trip / 12.5 ms) + D.
+
+OVERLAP_WEIGHTS = {"rtc": None, "latest_only": None, "weighted_average": (0.3, 0.7),
+                   "average": (0.5, 0.5), "conservative": (0.7, 0.3)}
+
+
+def parse_async(strategy: str):
+    """`SERVER_STRATEGY[@INTERVENTION]+OVERLAP/TRIGGER` -> (server strategy, overlap, trigger).
+    TRIGGER: `threshold:THETA` | `horizon` | `horizon-da[:SLACK]` (the engine's delay-aware rule)."""
+    server, sep, spec = strategy.partition("+")
+    if not sep:
+        return strategy, None, None
+    overlap, _, trig = spec.partition("/")
+    if overlap not in OVERLAP_WEIGHTS:
+        raise SystemExit(f"harness: overlap {overlap!r} is one of {sorted(OVERLAP_WEIGHTS)}")
+    trig = trig or "threshold:0.5"
+    if trig.startswith("threshold:"):
+        theta = float(trig.split(":", 1)[1])
+        assert 0.0 <= theta <= 1.0, trig
+        trigger = ("threshold", theta)
+    elif trig == "horizon":
+        trigger = ("horizon", False, 0)
+    elif trig.startswith("horizon-da"):
+        _, _, slack = trig.partition(":")
+        trigger = ("horizon", True, int(slack or 0))
+    else:
+        raise SystemExit(f"harness: trigger {trig!r} is threshold:THETA, horizon or horizon-da[:SLACK]")
+    return server, overlap, trigger
+
+
+def switch_plan(e: int, p: int, f: int, d: int, delay_aware: bool, slack: int) -> tuple[int, int]:
+    """(switch index e', request index r). Delay-aware: the engine's `delay_aware_switch`,
+    e' = min(max(min(e, p − slack), f + d), p), r = max(e' − d, f). Plain: e' = e (the
+    reply's horizon as it is), r = max(e − d, f)."""
+    d = max(d, 1)
+    if delay_aware:
+        e2 = min(max(min(e, max(p - slack, 0)), f + d), p)
+    else:
+        e2 = min(e, p)
+    return e2, max(e2 - d, f)
+
+
+def run_episode_async(policy, env: mwenv.Env, seed: int, max_steps: int, strategy: str, delay_ticks: int,
+                      delay_window: int = 10, wall_ticks_fixed: int | None = None) -> dict:
+    from openpi_client import image_tools
+
+    _server, overlap, trigger = parse_async(strategy)
+    size = policy.get_server_metadata()["image_resolution"]
+    period_ms = 1e3 * float(env.env.dt)  # 12.5 ms
+    env.env.seed(seed)
+    obs = env.reset()
+    dt = float(env.env.dt)
+    q_prev, v_prev = env.qpos_arm(), None
+    vel, jerk = [], []
+    executed = []       # x[t]: the action executed at tick t (held ticks included)
+    queue = []          # [timestep, row] in execution order
+    delays = []         # measured delays (ticks), the estimator's window is the last `delay_window`
+    chunks = []
+    rtt, infer_ms, reach = [], [], []
+    state = {"latest": None, "max_chunk": 0, "gripper": -1.0}
+    steps, success, done = 0, False, False
+
+    def request(prefix_rows):
+        frame = image_tools.resize_with_pad(env.render(), size[0], size[1])
+        req = {CAMERA: frame, "observation.state": mwenv.policy_state(obs, STATE_FEATURES[0]), "prompt": env.prompt}
+        est = max(delays[-delay_window:]) if delays else 1
+        if prefix_rows is not None:
+            req["rtc_prefix"] = np.asarray(prefix_rows, dtype=np.float32)
+            req["rtc_delay"] = int(est)
+        t0 = time.perf_counter()
+        reply = policy.infer(req)
+        ms = (time.perf_counter() - t0) * 1e3
+        rtt.append(ms)
+        timing = reply.get("policy_timing") or {}
+        if "infer_ms" in timing:
+            infer_ms.append(float(timing["infer_ms"]))
+        reach.append(float(np.linalg.norm(obs[4:7] - obs[0:3])))
+        wall_ticks = wall_ticks_fixed if wall_ticks_fixed is not None else max(1, math.ceil(ms / period_ms))
+        return {"reply": reply, "ms": ms, "wall_ticks": wall_ticks, "delay": wall_ticks + delay_ticks,
+                "guide_rows": None if prefix_rows is None else len(prefix_rows),
+                "guide_delay": None if prefix_rows is None else int(est)}
+
+    def merge(job, tick, obs_ts, warm):
+        nonlocal queue
+        actions = np.asarray(job["reply"]["actions"], dtype=np.float32)
+        p = actions.shape[0]
+        h = int(job["reply"]["execution_horizon"])
+        latest = state["latest"]
+        stale = 0 if latest is None else min(max(latest + 1 - obs_ts, 0), p)
+        old = {ts: row for ts, row in queue}
+        w = OVERLAP_WEIGHTS[overlap]
+        rows = []
+        for i in range(stale, p):
+            new = actions[i]
+            if w is not None and obs_ts + i in old:
+                new = np.float32(w[0]) * old[obs_ts + i] + np.float32(w[1]) * new
+            rows.append([obs_ts + i, new.astype(np.float32)])
+        queue = rows
+        delays.append(job["delay"])
+        est = max(delays[-delay_window:])
+        state["max_chunk"] = max(state["max_chunk"], p)
+        if trigger[0] == "horizon":
+            e2, r = switch_plan(h, p, stale, est, trigger[1], trigger[2])
+        else:  # recorded for comparison, as the engine does under the threshold trigger
+            e2, r = switch_plan(h, p, stale, est, True, 0)
+        chunks.append({"request_tick": job["tick"], "arrival_tick": tick, "warm_start": warm,
+                       "delay": job["delay"], "wall_ticks": job["wall_ticks"], "injected_ticks": delay_ticks,
+                       "rtt_ms": round(job["ms"], 2), "delay_estimate": est, "obs_timestep": obs_ts, "p": p,
+                       "horizon": h, "stale": stale, "switch_index": e2, "request_index": r,
+                       "guide_rows": job["guide_rows"], "guide_delay": job["guide_delay"],
+                       "executed": 0, "overrun": 0, "late_ticks": 0, "velocity_jump": None})
+
+    # Warm start (the engine's `wait_ready`): the first chunk is waited for, the arm has not moved.
+    first = request(None)
+    first["tick"] = 0
+    merge(first, 0, 0, True)
+    inflight = None
+    while steps < max_steps and not success and not done:
+        t = steps
+        arrived = False
+        if inflight is not None and inflight["arrival"] <= t:
+            merge(inflight, t, inflight["obs_ts"], False)
+            inflight, arrived = None, True
+        cur = chunks[-1]
+        if queue:
+            ts, a = queue.pop(0)
+            state["latest"] = ts
+            cur["executed"] += 1
+            if ts - cur["obs_timestep"] >= cur["switch_index"]:
+                cur["overrun"] += 1
+            a = np.asarray(a, dtype=np.float32)
+            held = False
+            state["gripper"] = float(np.clip(a[3], -1, 1))
+        else:
+            # Late: hold the pose (Meta-World's actions are displacements: zero xyz, last gripper).
+            a = np.array([0.0, 0.0, 0.0, state["gripper"]], dtype=np.float32)
+            cur["late_ticks"] += 1
+            held = True
+        executed.append(a)
+        if arrived and not cur["warm_start"] and len(executed) >= 3:
+            x = np.asarray(executed[-3:], dtype=np.float64)
+            cur["velocity_jump"] = float(np.linalg.norm(x[2] - 2 * x[1] + x[0]))
+        if inflight is None:
+            if not queue:
+                go = True
+            elif trigger[0] == "threshold":
+                go = len(queue) / state["max_chunk"] <= trigger[1]
+            else:
+                go = held or (state["latest"] - cur["obs_timestep"] >= cur["request_index"])
+            if go:
+                prefix = ([a] + [row for _, row in queue])[: cur["p"]] if overlap == "rtc" else None
+                job = request(prefix)
+                job["tick"] = t
+                job["obs_ts"] = state["latest"] if state["latest"] is not None else 0
+                job["arrival"] = t + job["delay"]
+                inflight = job
+        obs, _r, success, done, _info = env.step(a.astype(np.float64))
+        steps += 1
+        q = env.qpos_arm()
+        v = (q - q_prev) / dt
+        vel.append(float(np.linalg.norm(v)))
+        if v_prev is not None:
+            jerk.append(float(np.linalg.norm(v - v_prev) / dt))
+        q_prev, v_prev = q, v
+    jumps = [c["velocity_jump"] for c in chunks if c["velocity_jump"] is not None]
+    return {
+        "seed": seed, "success": bool(success), "steps": steps, "chunks": len(chunks),
+        "horizons": [c["horizon"] for c in chunks],
+        "rtt_ms_mean": float(np.mean(rtt)), "infer_ms_mean": float(np.mean(infer_ms)) if infer_ms else None,
+        "vel_mean": float(np.mean(vel)) if vel else 0.0, "jerk_mean": float(np.mean(jerk)) if jerk else 0.0,
+        "stall_ticks": 0, "hand_object_m": reach,
+        "late_ticks": int(sum(c["late_ticks"] for c in chunks)),
+        "velocity_jump_mean": float(np.mean(jumps)) if jumps else None,
+        "delay_mean": float(np.mean([c["delay"] for c in chunks if not c["warm_start"]])) if len(chunks) > 1 else None,
+        "wall_ticks_mean": float(np.mean([c["wall_ticks"] for c in chunks])),
+        "unanswered_request": inflight is not None,
+        "async_chunks": chunks,
+    }
+
+
+def machine() -> dict:
+    """CPU model, family/model and the SIMD flags that matter for the engine (lscpu)."""
+    info = {}
+    try:
+        text = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
+    except (OSError, subprocess.SubprocessError):
+        return info
+    for line in text.splitlines():
+        k, _, v = line.partition(":")
+        if k.strip() in ("Model name", "CPU family", "Model", "CPU(s)"):
+            info[k.strip()] = v.strip()
+        if k.strip() == "Flags":
+            flags = v.split()
+            info["simd"] = [f for f in flags if f.startswith(("avx512", "amx")) or f in ("avx2", "fma")]
+    return info
+
+
+def binary_info(path: str) -> dict:
+    """The served binary's build time and hash: the checkout's HEAD need not be what it was built from."""
+    import hashlib
+
+    try:
+        data = Path(path).read_bytes()
+        mtime = time.strftime("%Y-%m-%d %H:%M", time.gmtime(Path(path).stat().st_mtime))
+        return {"mtime_utc": mtime, "sha256": hashlib.sha256(data).hexdigest()[:16]}
+    except OSError:
+        return {}
+
+
+def commit() -> str | None:
+    try:
+        root = Path(__file__).resolve().parents[2]
+        return subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
 def summarize(episodes: list[dict]) -> dict:
     s = np.array([e["success"] for e in episodes], dtype=float)
     n = len(s)
     hs = [h for e in episodes for h in e["horizons"]]
     succ_steps = [e["steps"] for e in episodes if e["success"]]
-    return {
+    out = {
         "episodes": n,
         "successes": int(s.sum()),
         "success_rate": float(s.mean()) if n else 0.0,
@@ -202,6 +432,21 @@ def summarize(episodes: list[dict]) -> dict:
         "jerk_mean": float(np.mean([e["jerk_mean"] for e in episodes])),
         "stall_ticks_mean": float(np.mean([e.get("stall_ticks", 0) for e in episodes])),
     }
+    if any("async_chunks" in e for e in episodes):
+        ch = [c for e in episodes for c in e.get("async_chunks", []) if not c["warm_start"]]
+        jumps = [c["velocity_jump"] for c in ch if c["velocity_jump"] is not None]
+        out.update({
+            "late_ticks_mean": float(np.mean([e["late_ticks"] for e in episodes])),
+            "late_chunk_frac": float(np.mean([c["late_ticks"] > 0 for c in ch])) if ch else 0.0,
+            "velocity_jump_mean": float(np.mean(jumps)) if jumps else None,
+            "velocity_jump_p90": float(np.percentile(jumps, 90)) if jumps else None,
+            "delay_mean": float(np.mean([c["delay"] for c in ch])) if ch else None,
+            "delay_max": int(max(c["delay"] for c in ch)) if ch else None,
+            "wall_ticks_mean": float(np.mean([c["wall_ticks"] for c in ch])) if ch else None,
+            "stale_mean": float(np.mean([c["stale"] for c in ch])) if ch else None,
+            "executed_per_chunk_mean": float(np.mean([c["executed"] for c in ch])) if ch else None,
+        })
+    return out
 
 
 def run_suite(args) -> dict:
@@ -215,7 +460,12 @@ def run_suite(args) -> dict:
     strategies = args.strategies or default_strategies(p)
     results_path = out / "results.json"
     results = json.loads(results_path.read_text()) if (args.resume and results_path.exists()) else {}
-    for name, value in (("latency_ticks", args.latency), ("probe", args.probe), ("max_steps", args.max_steps)):
+    if args.async_delay is not None and (args.latency or args.probe):
+        sys.exit("harness: --async-delay is a protocol of its own (not with --latency or --probe)")
+    if args.async_delay is None and any("+" in s for s in strategies):
+        sys.exit("harness: STRATEGY+OVERLAP/TRIGGER cells need --async-delay D")
+    for name, value in (("latency_ticks", args.latency), ("probe", args.probe), ("max_steps", args.max_steps),
+                        ("async_delay", args.async_delay)):
         if results.get("meta", {}).get(name, value) != value:
             sys.exit(f"harness: --resume with {name}={value}, but {results_path} was run with "
                      f"{results['meta'][name]}; use another --out")
@@ -224,7 +474,12 @@ def run_suite(args) -> dict:
         "model": str(args.model), "chunk": p, "tasks": args.tasks, "strategies": strategies,
         "episodes": args.episodes, "eval_seed_base": args.seed_base, "max_steps": args.max_steps,
         "server_seed": args.server_seed, "vla": args.vla, "render": args.render,
-        "latency_ticks": args.latency, "probe": args.probe,
+        "latency_ticks": args.latency, "probe": args.probe, "async_delay": args.async_delay,
+        "async_wall_ticks": args.async_wall_ticks,
+        "control_period_ms": 12.5,
+        "rtc": {"horizon": args.rtc_horizon, "schedule": args.rtc_schedule, "max_guidance": args.rtc_max_guidance},
+        "machine": machine(), "commit": commit(), "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
+        "vla_binary": binary_info(args.vla),
         "command": " ".join(sys.argv),
     })
     cells = results.setdefault("cells", {})
@@ -234,7 +489,12 @@ def run_suite(args) -> dict:
         todo = [t for t in args.tasks if len(cells.get(f"{t}|{strat}", {}).get("episodes_data", [])) < args.episodes]
         if not todo:
             continue
-        server = Server(args.vla, args.model, strat, args.server_seed, out / f"serve_{re.sub('[^A-Za-z0-9.]+', '_', strat)}.log")
+        rtc = None
+        if "+rtc" in strat:
+            rtc = ["--rtc-horizon", str(args.rtc_horizon), "--rtc-schedule", args.rtc_schedule,
+                   "--rtc-max-guidance", str(args.rtc_max_guidance)]
+        server = Server(args.vla, args.model, strat, args.server_seed,
+                        out / f"serve_{re.sub('[^A-Za-z0-9.]+', '_', strat)}.log", rtc)
         try:
             policy = websocket_client_policy.WebsocketClientPolicy(host="127.0.0.1", port=server.port)
             for task in todo:
@@ -243,14 +503,21 @@ def run_suite(args) -> dict:
                 t0 = time.time()
                 while len(cell["episodes_data"]) < args.episodes:
                     ep = len(cell["episodes_data"])
-                    cell["episodes_data"].append(run_episode(policy, envs[task], args.seed_base + ep, args.max_steps,
-                                                                  args.latency, args.probe))
+                    if "+" in strat:
+                        cell["episodes_data"].append(run_episode_async(policy, envs[task], args.seed_base + ep,
+                                                                       args.max_steps, strat, args.async_delay,
+                                                                       wall_ticks_fixed=args.async_wall_ticks))
+                    else:
+                        cell["episodes_data"].append(run_episode(policy, envs[task], args.seed_base + ep,
+                                                                 args.max_steps, args.latency, args.probe))
                 cell["summary"] = summarize(cell["episodes_data"])
                 cell["wall_s"] = round(time.time() - t0, 1)
                 sm = cell["summary"]
                 print(f"{task:24s} {strat:22s} success {sm['successes']}/{sm['episodes']} "
                       f"horizon {sm['horizon_mean']:.2f} steps {sm['steps_mean']:.1f} chunks {sm['chunks_mean']:.1f} "
-                      f"infer {sm['infer_ms_mean'] or 0:.1f} ms  ({cell['wall_s']:.0f}s)", flush=True)
+                      f"infer {sm['infer_ms_mean'] or 0:.1f} ms"
+                      + (f" late {sm['late_ticks_mean']:.1f} jump {sm['velocity_jump_mean'] or 0:.3f}"
+                         if "late_ticks_mean" in sm else "") + f"  ({cell['wall_s']:.0f}s)", flush=True)
                 results_path.write_text(json.dumps(results, indent=1) + "\n")
         finally:
             server.stop()
@@ -274,6 +541,16 @@ def main():
                     help="control ticks the arm holds still while each chunk is computed (counted in --max-steps)")
     ap.add_argument("--probe", action="store_true",
                     help="execute every chunk whole and record each action's distance to the scripted expert")
+    ap.add_argument("--async-delay", type=int, default=None, metavar="D",
+                    help="asynchronous protocol: the arm keeps executing while a chunk is computed; a reply "
+                         "arrives ceil(round trip / 12.5 ms) + D ticks after its request (cells "
+                         "STRATEGY+OVERLAP/TRIGGER, e.g. static:16+latest_only/threshold:0.5, autohorizon+rtc/horizon)")
+    ap.add_argument("--async-wall-ticks", type=int, default=None, metavar="W",
+                    help="take the wall part of every delay as W ticks instead of the measured round trip "
+                         "(reproducible runs; the tables in docs/real-time.md use the measured one)")
+    ap.add_argument("--rtc-horizon", type=int, default=10, help="vla serve --rtc-horizon for +rtc cells (lerobot: 10)")
+    ap.add_argument("--rtc-schedule", default="linear", help="vla serve --rtc-schedule for +rtc cells")
+    ap.add_argument("--rtc-max-guidance", type=float, default=10.0, help="vla serve --rtc-max-guidance for +rtc cells")
     ap.add_argument("--render", type=int, default=64, help="camera frame size sent to the server")
     ap.add_argument("--vla", default=os.environ.get("VLA", "/work/bin/vla"))
     ap.add_argument("--out", required=True)

@@ -40,6 +40,14 @@ def write_report(out: Path) -> str:
                 if latency else "instant inference")
     if meta.get("probe"):
         protocol += "; probe: every chunk executed whole"
+    if meta.get("async_delay") is not None:
+        protocol = (f"asynchronous execution: the arm keeps executing while a chunk is computed, a reply "
+                    f"arrives ceil(round trip / 12.5 ms) + {meta['async_delay']} ticks after its request")
+    if meta.get("machine"):
+        mc = meta["machine"]
+        protocol += (f"; {mc.get('Model name', '?')} (family {mc.get('CPU family', '?')} model {mc.get('Model', '?')}; "
+                     f"{' '.join(mc.get('simd', [])) or 'no AVX2/AVX-512/AMX'}), {meta.get('date_utc', '?')} UTC, "
+                     f"commit {meta.get('commit', '?')}")
     lines = [f"# Closed-loop results: `{meta['model']}` (chunk p = {meta['chunk']})", "",
              f"Command: `{meta['command']}`  ", f"Held-out positions: env seeds {meta['eval_seed_base']}+episode; "
              f"max {meta['max_steps']} steps; server noise seed {meta['server_seed']}; {protocol}.", "",
@@ -112,10 +120,67 @@ def write_report(out: Path) -> str:
                          f"{np.percentile(hs, 90):.0f} | {hs.min()} | {hs.max()} | {split(near)} | {split(far)} |")
     if meta.get("probe"):
         lines += _probe_section(tasks, strategies, cells, meta["chunk"])
+    if meta.get("async_delay") is not None:
+        lines += _async_section(tasks, strategies, cells, meta["async_delay"])
     _plots(out, tasks, statics, cells, dists, meta["chunk"])
     lines += ["", "![static-horizon curve](static_curve.png)", "", "![horizon distributions](horizons.png)", ""]
     text = "\n".join(lines)
     (out / "report.md").write_text(text)
+    print(text)
+    return text
+
+
+ASYNC_HEAD = ("| success | steps to success | chunks/ep | mean e | delay ticks: mean (wall + injected), max | late ticks/ep | "
+              "chunks late | velocity jump mean (p90) | jerk mean |")
+
+
+def async_row(sm: dict, injected: int | None) -> str:
+    """One row of the asynchronous table (summary of one cell); also used for synchronous cells
+    (no late ticks or switch jumps there: the arm stalls instead, `stall_ticks`)."""
+    sts = f"{sm['steps_to_success_mean']:.1f}" if sm["steps_to_success_mean"] is not None else "–"
+    if "late_ticks_mean" in sm:
+        wall = sm["wall_ticks_mean"] or 0
+        delay = f"{sm['delay_mean']:.1f} ({wall:.1f} + {injected}), max {sm['delay_max']}"
+        late = f"{sm['late_ticks_mean']:.1f}"
+        frac = f"{100 * sm['late_chunk_frac']:.0f} %"
+        vj = sm["velocity_jump_mean"]
+        jump = f"{vj:.3f} ({sm['velocity_jump_p90']:.3f})" if vj is not None else "–"
+    else:
+        delay = f"stall {injected}"
+        late, frac, jump = f"(stalled {sm.get('stall_ticks_mean', 0):.1f})", "–", "–"
+    return (f"{_pct(sm)} | {sts} | {sm['chunks_mean']:.1f} | {sm['horizon_mean']:.2f} | {delay} | {late} | {frac} | "
+            f"{jump} | {sm['jerk_mean']:.1f} |")
+
+
+def _async_section(tasks, strategies, cells, injected):
+    lines = ["", "## Asynchronous execution: late ticks and the switch", "",
+             "Cell `SERVER_STRATEGY+OVERLAP/TRIGGER`. delay: ticks from request to merge, the measured round "
+             "trip in 12.5 ms ticks plus the injected D (warm-start chunk excluded). late ticks: the queue "
+             "ran dry and the arm held its pose. velocity jump at the switch: ‖x[a] − 2x[a−1] + x[a−2]‖ "
+             "over the 4 action dimensions, x[t] the action executed at tick t, a the arrival tick.", "",
+             "| task | cell " + ASYNC_HEAD, "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for t in tasks:
+        for s in strategies:
+            c = cells.get(f"{t}|{s}")
+            if c and "summary" in c and "late_ticks_mean" in c["summary"]:
+                lines.append(f"| {t} | `{s}` | " + async_row(c["summary"], injected))
+    return lines
+
+
+def async_table(dirs: list[Path]) -> str:
+    """Synchronous (--latency D) and asynchronous (--async-delay D) runs in one table."""
+    lines = ["| task | D | protocol | cell " + ASYNC_HEAD, "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for d in dirs:
+        r = json.loads((d / "results.json").read_text())
+        m = r["meta"]
+        D = m["async_delay"] if m.get("async_delay") is not None else m.get("latency_ticks", 0)
+        proto = "async" if m.get("async_delay") is not None else ("sync" if D else "instant")
+        for t in m["tasks"]:
+            for s in m["strategies"]:
+                c = r["cells"].get(f"{t}|{s}")
+                if c and "summary" in c:
+                    lines.append(f"| {t} | {D} | {proto} | `{s}` | " + async_row(c["summary"], D))
+    text = "\n".join(lines)
     print(text)
     return text
 
@@ -253,7 +318,9 @@ def combine(dirs: list[Path]) -> str:
 
 
 if __name__ == "__main__":
-    if sys.argv[1] == "--combine":
+    if sys.argv[1] == "--async-table":
+        async_table([Path(d) for d in sys.argv[2:]])
+    elif sys.argv[1] == "--combine":
         combine([Path(d) for d in sys.argv[2:]])
     else:
         write_report(Path(sys.argv[1]))
