@@ -471,7 +471,9 @@ def run_suite(args) -> dict:
                      f"{results['meta'][name]}; use another --out")
     results.setdefault("meta", {})
     results["meta"].update({
-        "model": str(args.model), "chunk": p, "tasks": args.tasks, "strategies": strategies,
+        "model": str(args.model), "chunk": p, "tasks": args.tasks,
+        # --resume with fewer strategies keeps the cells (and the report rows) of the others
+        "strategies": list(dict.fromkeys(results.get("meta", {}).get("strategies", []) + strategies)),
         "episodes": args.episodes, "eval_seed_base": args.seed_base, "max_steps": args.max_steps,
         "server_seed": args.server_seed, "vla": args.vla, "render": args.render,
         "latency_ticks": args.latency, "probe": args.probe, "async_delay": args.async_delay,
