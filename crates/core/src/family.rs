@@ -149,7 +149,7 @@ pub struct Observation {
 /// What loading takes besides the checkpoint directory, for what its files leave open.
 #[derive(Debug, Clone, Default)]
 pub struct LoadOptions {
-    /// A tokenizer to use instead of the checkpoint's own (see [`RobotPolicy::load`]): for
+    /// A tokenizer to use instead of the checkpoint's own (see `vla_robot::RobotPolicy::load`): for
     /// π0.5 a tokenizer file, for GR00T the Eagle processor directory (or its tokenizer.json).
     pub tokenizer: Option<PathBuf>,
     /// openpi's normalisation stats of this robot (`assets/<asset_id>/norm_stats.json`),
