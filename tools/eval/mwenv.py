@@ -56,6 +56,15 @@ def state_features(raw: np.ndarray) -> np.ndarray:
     return np.concatenate([hand, grip, obj - hand, goal - obj, goal - hand], axis=-1).astype(np.float32)
 
 
+CAMERA = "observation.images.base_0_rgb"
+STATE_FEATURES = [True]  # False for checkpoints trained with --raw-state (set from the model's config)
+
+
+def request(env, obs: np.ndarray, frame: np.ndarray) -> dict:
+    """The observation the harness sends `vla serve` (the openpi client's dict)."""
+    return {CAMERA: frame, "observation.state": policy_state(obs, STATE_FEATURES[0]), "prompt": env.prompt}
+
+
 def policy_state(obs: np.ndarray, features: bool = True) -> np.ndarray:
     raw = raw_state(obs)
     return state_features(raw) if features else raw
