@@ -65,6 +65,20 @@ pub fn joint_velocity_norms(
         .collect())
 }
 
+/// [`smoothness`] of what a runner executed: `action_dim` is `None` before any action ran (an
+/// empty record).
+pub fn executed_smoothness(
+    executed: &[f32],
+    action_dim: Option<usize>,
+    joints: Range<usize>,
+    control_dt: f64,
+) -> Result<Smoothness, HorizonError> {
+    match action_dim {
+        None => smoothness(&[], 1, 0..0, control_dt),
+        Some(d) => smoothness(executed, d, joints, control_dt),
+    }
+}
+
 /// [`joint_velocity_norms`] plus the summaries of [`Smoothness`].
 pub fn smoothness(
     actions: &[f32],

@@ -134,10 +134,7 @@ impl RolloutRecord {
         joints: Range<usize>,
         control_dt: f64,
     ) -> Result<Smoothness, HorizonError> {
-        match self.action_dim {
-            None => metrics::smoothness(&[], 1, 0..0, control_dt),
-            Some(d) => metrics::smoothness(&self.executed_actions, d, joints, control_dt),
-        }
+        metrics::executed_smoothness(&self.executed_actions, self.action_dim, joints, control_dt)
     }
 }
 

@@ -110,10 +110,7 @@ impl RealtimeRecord {
         joints: Range<usize>,
         control_dt: f64,
     ) -> Result<Smoothness, HorizonError> {
-        match self.action_dim {
-            None => metrics::smoothness(&[], 1, 0..0, control_dt),
-            Some(d) => metrics::smoothness(&self.executed_actions, d, joints, control_dt),
-        }
+        metrics::executed_smoothness(&self.executed_actions, self.action_dim, joints, control_dt)
     }
 
     /// Record the action of one tick; returns the velocity jump ending at it.
