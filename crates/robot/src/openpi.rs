@@ -21,7 +21,6 @@
 
 use std::time::Instant;
 
-use autohorizon::runner::ChunkPolicy;
 use autohorizon::strategy::{ChunkRequest, HorizonStrategy, Strategy};
 use autohorizon::{RealtimePolicy, Remainder};
 use vla_core::PolicyError;
@@ -156,11 +155,7 @@ impl OpenpiPolicy {
             state,
         })
     }
-}
 
-/// The camera frame as RGB bytes: a uint8 array's own bytes (lossless), a float image
-/// (validated in [0, 1] by vla-server) as round(x·255).
-impl OpenpiPolicy {
     /// The observation's RTC remainder and delay, if it carries them.
     fn remainder(&self, obs: &WireObservation) -> Result<Option<Remainder>, RequestError> {
         let delay = match obs.get(RTC_DELAY_KEY) {
@@ -204,6 +199,8 @@ impl OpenpiPolicy {
     }
 }
 
+/// The camera frame as RGB bytes: a uint8 array's own bytes (lossless), a float image
+/// (validated in [0, 1] by vla-server) as round(x·255).
 fn camera_image(obs: &WireObservation, name: &str) -> Result<RgbImage, RequestError> {
     let image = obs.image(name)?; // shape, dtype and range checks with one-line reasons
     let (w, h) = (image.width, image.height);
@@ -288,13 +285,14 @@ impl ServedPolicy for OpenpiPolicy {
         let seed = self.next_seed;
         self.policy.set_seed(seed);
         let started = Instant::now();
-        // RobotPolicy's ChunkPolicy impl attaches what the strategy asked for (attention, samples).
-        let chunk = match &remainder {
-            None => ChunkPolicy::predict(&mut self.policy, &observation, &self.request),
-            Some(guide) => {
-                RealtimePolicy::predict(&mut self.policy, &observation, &self.request, Some(guide))
-            }
-        }
+        // RobotPolicy's predict attaches what the strategy asked for (attention, samples), guided
+        // by the remainder when the observation carries one.
+        let chunk = RealtimePolicy::predict(
+            &mut self.policy,
+            &observation,
+            &self.request,
+            remainder.as_ref(),
+        )
         .map_err(request_error)?;
         self.next_seed = seed.wrapping_add(1);
         let infer_ms = started.elapsed().as_secs_f64() * 1e3;
