@@ -16,7 +16,7 @@ use vla_robot::{
 
 use crate::checkpoint_args::CheckpointArgs;
 use crate::output::{chunk_table, json_rows, write_safetensors, CAPTURED_STEPS_KEY, DUMP_TENSOR};
-use crate::rtc_args::{RemainderArgs, RemainderFile, RtcArgs};
+use crate::rtc_args::{RemainderArgs, RtcArgs};
 use crate::{model_source, npy, picture};
 
 #[derive(clap::Args)]
@@ -265,16 +265,13 @@ fn infer_raw(
     let noise = noise_for(args, raw.noise.clone(), samples, chunk, dim)?;
 
     // The remainder is in the model's space here, as --inputs reports actions.
-    let rtc = match (&args.remainder.rtc_prefix, args.remainder.rtc_delay) {
-        (Some(path), Some(delay)) => {
-            let file = RemainderFile::read(path, chunk, dim)?;
-            Some(RtcGuide {
-                remainder: Tensor::from_vec(file.values, (file.rows, file.width), &Device::Cpu)?,
-                delay,
-                settings: args.rtc.settings(),
-            })
-        }
-        _ => None,
+    let rtc = match args.remainder.read(chunk, dim)? {
+        Some((file, delay)) => Some(RtcGuide {
+            remainder: Tensor::from_vec(file.values, (file.rows, file.width), &Device::Cpu)?,
+            delay,
+            settings: args.rtc.settings(),
+        }),
+        None => None,
     };
     let options = SampleOptions {
         num_steps: None,
@@ -368,20 +365,19 @@ fn infer_observation(
     };
     // The remainder is in the robot's units here, as this path reports actions; the policy
     // maps it back into the model's space with the checkpoint's stats.
-    let remainder = match (&args.remainder.rtc_prefix, args.remainder.rtc_delay) {
-        (Some(path), Some(delay)) => {
-            let file = RemainderFile::read(path, spec.chunk_size, spec.action_dim)?;
+    let remainder = match args.remainder.read(spec.chunk_size, spec.action_dim)? {
+        Some((file, delay)) => {
             if file.width != spec.action_dim {
                 bail!(
                     "{}: the RTC remainder has {} actions per row; this checkpoint's robot has {} (give it in the units vla infer prints)",
-                    path.display(),
+                    file.path.display(),
                     file.width,
                     spec.action_dim
                 );
             }
             Some((file.values, delay))
         }
-        _ => None,
+        None => None,
     };
     let started = Instant::now();
     let chunk = policy.predict_chunk_guided(

@@ -55,9 +55,28 @@ pub struct RemainderArgs {
     pub rtc_delay: Option<usize>,
 }
 
+impl RemainderArgs {
+    /// The remainder file and the delay, when `--rtc-prefix` was given (clap makes the two
+    /// flags come together).
+    pub fn read(
+        &self,
+        max_rows: usize,
+        max_width: usize,
+    ) -> Result<Option<(RemainderFile, usize)>> {
+        match (&self.rtc_prefix, self.rtc_delay) {
+            (Some(path), Some(delay)) => Ok(Some((
+                RemainderFile::read(path, max_rows, max_width)?,
+                delay,
+            ))),
+            _ => Ok(None),
+        }
+    }
+}
+
 /// A remainder read from its file: rows × width values, finite, at most `max_rows` ×
 /// `max_width`.
 pub struct RemainderFile {
+    pub path: PathBuf,
     pub rows: usize,
     pub width: usize,
     pub values: Vec<f32>,
@@ -88,6 +107,7 @@ impl RemainderFile {
             );
         }
         Ok(Self {
+            path: path.to_path_buf(),
             rows,
             width,
             values: array.data,
