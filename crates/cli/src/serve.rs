@@ -53,6 +53,11 @@ pub struct ServeArgs {
     /// `rtc_delay` (lerobot's defaults).
     #[command(flatten)]
     rtc: RtcArgs,
+    /// KEY=CAMERA: feed a camera from a client's own observation key (KEY= ignores the key);
+    /// repeat per key. openpi's LIBERO client: `--camera-map observation/image=base_0_rgb
+    /// --camera-map observation/wrist_image=left_wrist_0_rgb`.
+    #[arg(long = "camera-map", value_name = "KEY=CAMERA")]
+    camera_map: Vec<String>,
 }
 
 pub fn run(args: ServeArgs) -> Result<()> {
@@ -85,7 +90,9 @@ pub fn run(args: ServeArgs) -> Result<()> {
         model_name(&dir),
         dir.display().to_string(),
         args.seed,
-    );
+    )
+    .with_camera_map(&args.camera_map)
+    .map_err(anyhow::Error::msg)?;
     let load_ms = started.elapsed().as_secs_f64() * 1e3;
 
     let server = Server::bind(config)?;

@@ -713,3 +713,92 @@ fn rtc_remainders_in_observations_are_served_like_vla_infer() {
     }
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// openpi's LIBERO client sends `observation/image` and `observation/wrist_image`; with
+/// `--camera-map` they feed the checkpoint's base and left-wrist cameras exactly as
+/// `vla infer --image base_0_rgb=… --image left_wrist_0_rgb=…` does (the right wrist masked, as
+/// openpi's `LiberoInputs` masks it), and without the map the server refuses rather than
+/// masking every camera.
+#[test]
+fn camera_map_feeds_openpi_libero_keys_into_the_checkpoint_cameras() {
+    let model = (
+        repo().join("tests/fixtures/tiny_bf16_3cam/checkpoint"),
+        tokenizer(),
+    );
+    let dir = temp_dir("camera-map");
+    let (w, h, hwc) = frame();
+    let wrist: Vec<u8> = hwc.iter().rev().map(|v| v.wrapping_mul(3)).collect();
+    let (base_png, wrist_png) = (dir.join("base.png"), dir.join("wrist.png"));
+    for (path, data) in [(&base_png, &hwc), (&wrist_png, &wrist)] {
+        image::RgbImage::from_raw(w as u32, h as u32, data.clone())
+            .unwrap()
+            .save(path)
+            .unwrap();
+    }
+    let obs = WireObservation::new()
+        .with(
+            "observation/image",
+            NdArray::from_u8(vec![h, w, 3], hwc.clone()).unwrap(),
+        )
+        .with(
+            "observation/wrist_image",
+            NdArray::from_u8(vec![h, w, 3], wrist.clone()).unwrap(),
+        )
+        .with(
+            "observation/state",
+            NdArray::from_f32(vec![8], &STATE).unwrap(),
+        )
+        .with("prompt", PROMPT);
+    let libero = [
+        "--camera-map",
+        "observation/image=base_0_rgb",
+        "--camera-map",
+        "observation/wrist_image=left_wrist_0_rgb",
+    ];
+    let server = ServerGuard::start_model(&model.0, &model.1, &libero);
+    let (mut ws, _) = server.connect();
+    let served = actions_of(&request(&mut ws, &obs)).1;
+    let base = format!("base_0_rgb={}", base_png.display());
+    let left = format!("left_wrist_0_rgb={}", wrist_png.display());
+    let want = vla_infer_with(&model, &[&base, &left], PROMPT, &STATE, 0, &[]).0;
+    assert_same_actions(&served, &want, "LIBERO keys through --camera-map");
+    // The slots matter: the same frames in swapped cameras give another chunk.
+    let swapped_base = format!("base_0_rgb={}", wrist_png.display());
+    let swapped_left = format!("left_wrist_0_rgb={}", base_png.display());
+    let swapped = vla_infer_with(
+        &model,
+        &[&swapped_base, &swapped_left],
+        PROMPT,
+        &STATE,
+        0,
+        &[],
+    )
+    .0;
+    let flat: Vec<f64> = swapped.iter().flatten().copied().collect();
+    assert!(
+        max_abs_diff("swapped cameras", &served, &flat) > 1e-3,
+        "swapping the cameras should change the chunk"
+    );
+    drop(ws);
+    drop(server);
+
+    let unmapped = ServerGuard::start_model(&model.0, &model.1, &[]);
+    let (mut ws, _) = unmapped.connect();
+    ws.send(Message::binary(obs.encode())).expect("send");
+    let (reason, code) = expect_refusal(&mut ws);
+    assert_eq!(code, close_code::INVALID_PAYLOAD, "{reason}");
+    assert!(
+        reason.contains("'observation/image'") && reason.contains("--camera-map"),
+        "{reason}"
+    );
+    let bad = refused_at_start(
+        &model.0,
+        &model.1,
+        &["--camera-map", "observation/image=wrist"],
+    );
+    assert!(
+        bad.contains("'wrist' is not a camera of this checkpoint"),
+        "{bad}"
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}

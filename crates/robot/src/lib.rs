@@ -15,11 +15,13 @@
 //!
 //! No Python, no async runtime.
 
+pub mod camera_map;
 pub mod chunk;
 pub mod family;
 pub mod openpi;
 pub mod policy;
 
+pub use camera_map::CameraMap;
 pub use chunk::{horizon_attention, mean_of_samples, sample_chunks, strategy_chunk, SampledChunks};
 pub use family::{family_of, Model, FAMILIES};
 pub use openpi::{model_name, OpenpiPolicy};

@@ -6,7 +6,9 @@
 //!   Images: uint8 (kept byte for byte) or float in [0, 1], H×W×3 or 3×H×W (a leading batch
 //!   dimension of 1 is accepted), any size (resized like `vla infer`). A camera that is not
 //!   sent is masked off (as lerobot does); a top-level `observation.images.*` key that is not
-//!   one of the checkpoint's cameras is refused (a typo would otherwise silently mask it).
+//!   one of the checkpoint's cameras, or any other image-shaped array that feeds no camera, is
+//!   refused (a typo would otherwise silently mask it). A client's own keys (openpi's LIBERO
+//!   `observation/image`) feed cameras through a [`CameraMap`] (`vla serve --camera-map`).
 //!   `prompt` is required; `observation.state` is required when the checkpoint has a state
 //!   and must have exactly its length and be finite.
 //! * Reply: `actions` (chunk × action_dim, float32, in the robot's units), `execution_horizon`
@@ -31,6 +33,7 @@ use vla_server::{
     WireObservation,
 };
 
+use crate::camera_map::CameraMap;
 use crate::policy::RobotPolicy;
 use vla_core::family::Observation;
 
@@ -77,6 +80,7 @@ pub struct OpenpiPolicy {
     declared_state_dim: Option<usize>,
     chunk_size: usize,
     action_dim: usize,
+    camera_map: CameraMap,
 }
 
 impl OpenpiPolicy {
@@ -108,7 +112,15 @@ impl OpenpiPolicy {
             declared_state_dim,
             chunk_size,
             action_dim,
+            camera_map: CameraMap::default(),
         }
+    }
+
+    /// Feed cameras from a client's own keys (`KEY=CAMERA`, `KEY=` ignores it): see
+    /// [`CameraMap`]; e.g. [`OPENPI_LIBERO`](crate::camera_map::OPENPI_LIBERO).
+    pub fn with_camera_map<S: AsRef<str>>(mut self, items: &[S]) -> Result<Self, String> {
+        self.camera_map = CameraMap::parse(items, &self.cameras)?;
+        Ok(self)
     }
 
     /// One line for a log: the checkpoint, its cameras, the chunk, the strategy and the seed.
@@ -126,19 +138,13 @@ impl OpenpiPolicy {
 
     fn observation(&self, obs: &WireObservation) -> Result<Observation, RequestError> {
         let prompt = obs.string(PROMPT_KEY)?;
-        for key in obs.keys() {
-            let name = key.replace('/', ".");
-            if name.starts_with("observation.images.") && !self.cameras.contains(&name) {
-                return Err(RequestError::BadObservation(format!(
-                    "'{key}': not a camera of this checkpoint (cameras: {}; a camera not sent is masked)",
-                    self.cameras.join(", ")
-                )));
-            }
+        if let Some(reason) = self.camera_map.unused_image(obs, &self.cameras) {
+            return Err(RequestError::BadObservation(reason));
         }
         let mut images = Vec::with_capacity(self.cameras.len());
         for camera in &self.cameras {
-            if obs.contains(camera) {
-                images.push((camera.clone(), camera_image(obs, camera)?));
+            if let Some(key) = self.camera_map.source(obs, camera) {
+                images.push((camera.clone(), camera_image(obs, key)?));
             }
         }
         let state = match self.state_dim {
