@@ -71,13 +71,13 @@ def default_strategies(p: int) -> list[str]:
 class Server:
     """`vla serve` on a free port; stderr forwarded to a log file."""
 
-    def __init__(self, vla: str, model: str, strategy: str, seed: int, log: Path, rtc: list[str] | None = None):
+    def __init__(self, vla: str, model: str, strategy: str, seed: int, log: Path, extra: list[str] | None = None):
         strategy, _, intervention = strategy.partition("+")[0].partition("@")
         cmd = [vla, "serve", "--model", model, "--strategy", strategy, "--seed", str(seed), "--port", "0"]
         if intervention:
             cmd += ["--intervention", intervention]
-        if rtc:
-            cmd += rtc
+        if extra:  # e.g. the --rtc-* or --camera-map options
+            cmd += extra
         self.log = open(log, "w")
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.PIPE, text=True)
         self.port = None

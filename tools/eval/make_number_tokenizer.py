@@ -9,7 +9,9 @@ and padding are unchanged (Gemma traits: <pad>=0, <eos>=1, <bos>=2, <unk>=3, "�
 BOS by the post-processor), so lerobot's TokenizerProcessorStep call and `vla`'s tokenizer
 code treat it exactly like a real one.
 
-  python tools/eval/make_number_tokenizer.py OUT/tokenizer.json
+  python tools/eval/make_number_tokenizer.py OUT/tokenizer.json [EXTRA_WORD ...]
+  (tools/eval/assets/number_tokenizer.json: no extra words; libero_tokenizer.json: the words
+  of libero_spatial's instructions, tools/libero/make_weights.sh)
 """
 import sys
 
@@ -24,15 +26,15 @@ TASK_WORDS = (
 ).split()
 
 
-def corpus():
-    words = ["Task", "State", "Action"] + TASK_WORDS
+def corpus(extra=()):
+    words = ["Task", "State", "Action"] + TASK_WORDS + [w for w in extra if w not in TASK_WORDS]
     lines = []
     for i in range(0, 256, 8):
         lines.append("Task: " + " ".join(words) + ", State: " + " ".join(str(j) for j in range(i, i + 8)) + ";\nAction: ")
     return lines
 
 
-def build():
+def build(extra=()):
     tok = Tokenizer(models.WordLevel(unk_token="<unk>"))
     tok.normalizer = normalizers.Replace(" ", "▁")
     tok.pre_tokenizer = pre_tokenizers.Sequence([
@@ -41,7 +43,7 @@ def build():
     ])
     tok.decoder = decoders.Metaspace(replacement="▁", prepend_scheme="never", split=True)
     trainer = trainers.WordLevelTrainer(vocab_size=1000, min_frequency=1, special_tokens=SPECIAL, show_progress=False)
-    tok.train_from_iterator(corpus(), trainer=trainer)
+    tok.train_from_iterator(corpus(extra), trainer=trainer)
     for i, s in enumerate(SPECIAL):
         assert tok.token_to_id(s) == i, (s, tok.token_to_id(s))
     tok.post_processor = processors.TemplateProcessing(single="<bos> $A", pair="<bos> $A $B", special_tokens=[("<bos>", 2)])
@@ -53,6 +55,6 @@ def build():
 
 
 if __name__ == "__main__":
-    tok, enc = build()
+    tok, enc = build(sys.argv[2:])
     tok.save(sys.argv[1], pretty=True)
     print(f"wrote {sys.argv[1]} (vocab {tok.get_vocab_size()}); e.g. {enc.tokens}")

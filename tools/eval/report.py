@@ -48,8 +48,10 @@ def write_report(out: Path) -> str:
         protocol += (f"; {mc.get('Model name', '?')} (family {mc.get('CPU family', '?')} model {mc.get('Model', '?')}; "
                      f"{' '.join(mc.get('simd', [])) or 'no AVX2/AVX-512/AMX'}), {meta.get('date_utc', '?')} UTC, "
                      f"commit {meta.get('commit', '?')}")
+    held = (f"Held-out: {meta['held_out']}; " if meta.get("held_out")  # LIBERO: fixed initial states
+            else f"Held-out positions: env seeds {meta['eval_seed_base']}+episode; ")
     lines = [f"# Closed-loop results: `{meta['model']}` (chunk p = {meta['chunk']})", "",
-             f"Command: `{meta['command']}`  ", f"Held-out positions: env seeds {meta['eval_seed_base']}+episode; "
+             f"Command: `{meta['command']}`  ", held +
              f"max {meta['max_steps']} steps; server noise seed {meta['server_seed']}; {protocol}.", "",
              "## Success rate (%, ± binomial standard error, successes/episodes)", "",
              "| strategy | " + " | ".join(tasks) + " | mean |", "|---|" + "---|" * (len(tasks) + 1)]

@@ -56,6 +56,11 @@ ARCH = {
 
 
 def load_data(paths):
+    """Meta-World demos (tools/eval/collect.py): a frame at every step, so every step is a sample.
+
+    Returns the layout both loaders share: `cameras` {feature: uint8 (samples, H, W, 3)},
+    `state` (samples, d) and `prompt` per sample, `sample_row` (samples,) the sample's row in
+    `action` (rows, a) and `episode` (rows,), and `stats_state` (rows, d) for the statistics."""
     eps, base = [], 0
     out = {"frames": [], "state": [], "action": [], "episode": [], "prompt": []}
     for p in paths:
@@ -72,7 +77,46 @@ def load_data(paths):
                     "episodes": int(d["episode"].max()) + 1, "steps": n})
     for k in ("frames", "state", "action", "episode"):
         out[k] = np.concatenate(out[k])
+    out["cameras"] = {CAMERA: out.pop("frames")}
+    out["sample_row"] = np.arange(len(out["action"]))
+    out["stats_state"] = out["state"]
     return out, eps
+
+
+LIBERO_CAMERAS = ("observation.images.base_0_rgb", "observation.images.left_wrist_0_rgb")
+
+
+def load_libero(dirs):
+    """LIBERO demos (tools/libero/collect.py, one file per task and initial state): frames every
+    few steps, so the samples are the rendered steps; the agent-view camera is base_0_rgb and the
+    wrist camera left_wrist_0_rgb, where openpi's LiberoInputs puts them; the raw 8-d state."""
+    files = sorted(f for d in dirs for f in Path(d).glob("task*_state*.npz"))
+    if not files:
+        raise SystemExit(f"no task*_state*.npz in {dirs}")
+    out = {"base": [], "wrist": [], "state": [], "action": [], "episode": [], "prompt": [], "sample_row": [],
+           "stats_state": []}
+    rows, per_task = 0, {}
+    for e, f in enumerate(files):
+        d = np.load(f)
+        ft = d["frame_t"].astype(np.int64)
+        st = d["state"].astype(np.float32)
+        out["base"].append(d["base"])
+        out["wrist"].append(d["wrist"])
+        out["state"].append(st[ft])
+        out["stats_state"].append(st)
+        out["action"].append(d["action"].astype(np.float32))
+        out["episode"].append(np.full(len(st), e))
+        out["sample_row"].append(rows + ft)
+        out["prompt"] += [str(d["prompt"])] * len(ft)
+        rows += len(st)
+        t = per_task.setdefault(int(d["task"]), {"prompt": str(d["prompt"]), "initial_states": [], "samples": 0})
+        t["initial_states"].append(int(d["init_state"]))
+        t["samples"] += len(ft)
+    for k in ("base", "wrist", "state", "action", "episode", "sample_row", "stats_state"):
+        out[k] = np.concatenate(out[k])
+    out["cameras"] = dict(zip(LIBERO_CAMERAS, (out.pop("base"), out.pop("wrist"))))
+    sources = [{"dirs": [str(d) for d in dirs], "files": len(files), "tasks": per_task}]
+    return out, sources
 
 
 def stats_of(x):
@@ -81,7 +125,7 @@ def stats_of(x):
             "q01": f(np.quantile(x, 0.01, axis=0)), "q99": f(np.quantile(x, 0.99, axis=0))}
 
 
-def save_processors(out: Path, state_dim, action_dim, image_size, st):
+def save_processors(out: Path, state_dim, action_dim, image_size, st, cameras=(CAMERA,)):
     """lerobot's own normaliser pipelines with the demos' stats (same as make_demo.py does)."""
     from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature
     from lerobot.processor import (AddBatchDimensionProcessorStep, NormalizerProcessorStep,
@@ -89,7 +133,7 @@ def save_processors(out: Path, state_dim, action_dim, image_size, st):
 
     features = {
         "observation.state": PolicyFeature(type=FeatureType.STATE, shape=(state_dim,)),
-        CAMERA: PolicyFeature(type=FeatureType.VISUAL, shape=(3, image_size, image_size)),
+        **{c: PolicyFeature(type=FeatureType.VISUAL, shape=(3, image_size, image_size)) for c in cameras},
         "action": PolicyFeature(type=FeatureType.ACTION, shape=(action_dim,)),
     }
     norm_map = {FeatureType.STATE: NormalizationMode.QUANTILES, FeatureType.ACTION: NormalizationMode.QUANTILES,
@@ -162,7 +206,8 @@ def chunk_index(episode: np.ndarray, p: int) -> np.ndarray:
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--data", nargs="+", required=True)
+    ap.add_argument("--data", nargs="+", help="Meta-World demos (tools/eval/collect.py)")
+    ap.add_argument("--libero", nargs="+", help="LIBERO demo folders (tools/libero/collect.py) instead of --data")
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--chunk", type=int, default=16)
     ap.add_argument("--steps", type=int, default=6000)
@@ -196,16 +241,19 @@ def main():
     vocab = Tokenizer.from_file(str(args.tokenizer)).get_vocab_size()
     if vocab > arch["vlm"]["vocab_size"]:
         raise SystemExit(f"tokenizer has {vocab} tokens > vocab_size {arch['vlm']['vocab_size']}")
-    data, sources = load_data(args.data)
+    if bool(args.data) == bool(args.libero):
+        raise SystemExit("give --data (Meta-World) or --libero (LIBERO), one of them")
+    data, sources = load_libero(args.libero) if args.libero else load_data(args.data)
     n, state_dim = data["state"].shape
     action_dim = data["action"].shape[1]
-    image_size = data["frames"].shape[1]
+    cameras = list(data["cameras"])
+    image_size = data["cameras"][cameras[0]].shape[1]
     assert image_size == arch["vision"]["image_size"], (image_size, arch["vision"]["image_size"])
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
 
-    st = {"observation.state": stats_of(data["state"]), "action": stats_of(data["action"])}
-    norm, _unnorm = save_processors(out, state_dim, action_dim, image_size, st)
+    st = {"observation.state": stats_of(data["stats_state"]), "action": stats_of(data["action"])}
+    norm, _unnorm = save_processors(out, state_dim, action_dim, image_size, st, cameras)
     from lerobot.configs import FeatureType
     nstate = norm._apply_transform(torch.from_numpy(data["state"]), "observation.state", FeatureType.STATE)
     naction = norm._apply_transform(torch.from_numpy(data["action"]), "action", FeatureType.ACTION)
@@ -214,10 +262,10 @@ def main():
         raise SystemExit(f"prompts need {longest} tokens > --tokens {args.tokens}")
     print(f"{n} samples, state {state_dim}, action {action_dim}, longest prompt {longest} tokens; e.g. {full[0]!r}",
           flush=True)
-    cidx = torch.from_numpy(chunk_index(data["episode"], args.chunk))
-    frames = torch.from_numpy(data["frames"]).permute(0, 3, 1, 2).contiguous()  # uint8 N,3,H,W
+    cidx = torch.from_numpy(chunk_index(data["episode"], args.chunk)[data["sample_row"]])
+    frames = {c: torch.from_numpy(f).permute(0, 3, 1, 2).contiguous() for c, f in data["cameras"].items()}  # uint8 N,3,H,W
 
-    config = make_pi05_config(n_cameras=1, image_size=image_size, chunk_size=args.chunk, max_action_dim=32,
+    config = make_pi05_config(n_cameras=len(cameras), image_size=image_size, chunk_size=args.chunk, max_action_dim=32,
                               max_state_dim=32, num_inference_steps=args.inference_steps,
                               tokenizer_max_length=args.tokens, state_dim=state_dim, action_dim=action_dim)
     policy = build_policy(config, arch)
@@ -264,7 +312,8 @@ def main():
             "data": sources, "samples": n, "seed": args.seed, "steps_done": step, "steps_planned": args.steps,
             "batch": args.batch, "lr": args.lr, "warmup": args.warmup, "schedule": "linear warmup, cosine to 5%",
             "optimizer": "AdamW betas (0.9, 0.95) wd 0.01", "chunk": args.chunk, "tokens": args.tokens, "tokenizer": str(args.tokenizer), "ordinal_init": args.ordinal_init, "init_from": str(args.init_from) if args.init_from else None,
-            "state": "raw 10-d" if args.raw_state else "mwenv.state_features (13-d, relative)",
+            "state": "raw" if args.raw_state or args.libero else "mwenv.state_features (13-d, relative)",
+            "cameras": cameras,
             "architecture": arch, "parameters": n_params, "wall_s": round(time.time() - t0, 1),
             "torch_threads": torch.get_num_threads(), "loss_log": log, "saved_as": tag,
             "objective": "lerobot 0.6.1 PI05Policy.forward (PI05Pytorch.forward flow-matching MSE, action dims only)",
@@ -277,7 +326,7 @@ def main():
             grp["lr"] = lr_at(step)
         b = torch.randint(0, n, (args.batch,), generator=g)
         batch = {
-            CAMERA: frames[b].to(torch.float32) / 255.0,
+            **{c: f[b].to(torch.float32) / 255.0 for c, f in frames.items()},
             OBS_LANGUAGE_TOKENS: tokens[b],
             OBS_LANGUAGE_ATTENTION_MASK: tmask[b],
             "action": naction[cidx[b]],

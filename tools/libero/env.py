@@ -153,6 +153,9 @@ class LiberoEnv:
             self.env = make_stock_env(self.task, resolution, seed)  # env.seed = np.random.seed
             # _rng_before[k]: numpy's RNG state just before openpi's reset for episode k.
             self._rng_before = {0: np.random.get_state()}
+            # demonstrations' stream (reset(exact=False)): seeded apart from openpi's
+            np.random.seed(seed + 1_000_003)
+            self._rng_free = np.random.get_state()
         finally:
             np.random.set_state(caller)
         self._gate_cameras()
@@ -182,9 +185,24 @@ class LiberoEnv:
         return obs
 
     # -- episode --------------------------------------------------------------------------
-    def reset(self, episode: int = 0, render: bool = False) -> dict:
+    def reset(self, episode: int = 0, render: bool = False, exact: bool = True) -> dict:
         """`env.reset()` then the fixed initial state `episode` (0..49), as openpi does, with
-        the fixtures where openpi's episode `episode` has them (see the module doc)."""
+        the fixtures where openpi's episode `episode` has them (see the module doc). With
+        `exact=False` the fixtures take the next draw of this env's stream instead (no replay:
+        for demonstrations, whose fixtures need not be openpi's)."""
+        if not exact:
+            caller = np.random.get_state()
+            try:
+                np.random.set_state(self._rng_free)
+                self.env.reset()
+                self._rng_free = np.random.get_state()
+            finally:
+                np.random.set_state(caller)
+            self._gate_cameras()
+            self._render = render
+            obs = self.env.set_init_state(self.initial_states[episode])
+            self._render = False
+            return self._finish(obs, render)
         caller = np.random.get_state()
         try:
             known = max(k for k in self._rng_before if k <= episode)
