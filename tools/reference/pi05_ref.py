@@ -83,15 +83,19 @@ def validate_architecture(arch: dict) -> None:
 
 
 @contextlib.contextmanager
-def patched_sizes(arch: dict):
-    """Make lerobot's PI05Pytorch constructor build the sizes in `arch` (see module doc)."""
+def patched_sizes(arch: dict, module=modeling_pi05):
+    """Make lerobot's PI05Pytorch constructor build the sizes in `arch` (see module doc).
+
+    module: the lerobot modeling module whose globals are patched; `lerobot.policies.pi0.modeling_pi0`
+    builds PI0Pytorch from the same three globals.
+    """
     validate_architecture(arch)
     vlm, expert, vision = arch["vlm"], arch["expert"], arch["vision"]
     vocab = vlm["vocab_size"]
 
-    orig_get = modeling_pi05.get_gemma_config
-    orig_pali = modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma
-    orig_expert = modeling_pi05.PiGemmaForCausalLM
+    orig_get = module.get_gemma_config
+    orig_pali = module.PaliGemmaForConditionalGenerationWithPiGemma
+    orig_expert = module.PiGemmaForCausalLM
 
     def get_gemma_config(variant):
         src = {"gemma_2b": vlm, "gemma_300m": expert}.get(variant)
@@ -122,15 +126,15 @@ def patched_sizes(arch: dict):
         config.vocab_size = vocab
         return orig_expert(config=config)
 
-    modeling_pi05.get_gemma_config = get_gemma_config
-    modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma = make_paligemma
-    modeling_pi05.PiGemmaForCausalLM = make_expert
+    module.get_gemma_config = get_gemma_config
+    module.PaliGemmaForConditionalGenerationWithPiGemma = make_paligemma
+    module.PiGemmaForCausalLM = make_expert
     try:
         yield
     finally:
-        modeling_pi05.get_gemma_config = orig_get
-        modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma = orig_pali
-        modeling_pi05.PiGemmaForCausalLM = orig_expert
+        module.get_gemma_config = orig_get
+        module.PaliGemmaForConditionalGenerationWithPiGemma = orig_pali
+        module.PiGemmaForCausalLM = orig_expert
 
 
 def check_built_sizes(model: "modeling_pi05.PI05Pytorch", arch: dict) -> None:

@@ -1,6 +1,6 @@
-//! The Gemma decoder, in the two roles π0.5 gives it: the PaliGemma language model that
-//! encodes the prefix into a key/value cache, and the action expert whose adaptive layers
-//! attend to that cache and to the action tokens.
+//! The Gemma decoder, in the two roles π0 and π0.5 give it: the PaliGemma language model that
+//! encodes the prefix into a key/value cache, and the action expert whose layers (adaptive in
+//! π0.5, plain in π0) attend to that cache and to the action tokens.
 
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
@@ -135,13 +135,13 @@ impl SelfAttention {
         })
     }
 
-    /// Attends `x` to `context` (keys from elsewhere, e.g. the prefix cache) followed by its
-    /// own tokens; returns the output and the layer's own keys/values.
+    /// Attends `x` to the `context` blocks (keys from elsewhere, e.g. the prefix cache), in
+    /// order, followed by its own tokens; returns the output and the layer's own keys/values.
     fn forward(
         &self,
         x: &Tensor,
         rope: &RopeTable,
-        context: Option<&KvBlock>,
+        context: &[&KvBlock],
         edit_probs: impl FnMut(Tensor) -> Result<Tensor>,
     ) -> Result<(Tensor, KvBlock)> {
         let (b, t, _) = x.dims3()?;
@@ -156,10 +156,9 @@ impl SelfAttention {
             v: split(self.v_proj.forward(x)?, self.num_kv_heads)?,
         };
         let scale = (self.head_dim as f64).powf(-0.5);
-        let out = match context {
-            Some(context) => attend(&q, &[context, &own], scale, edit_probs)?,
-            None => attend(&q, &[&own], scale, edit_probs)?,
-        };
+        let mut blocks = context.to_vec();
+        blocks.push(&own);
+        let out = attend(&q, &blocks, scale, edit_probs)?;
         Ok((self.o_proj.forward(&out)?, own))
     }
 }
@@ -199,7 +198,7 @@ impl DecoderLayer {
         x: &Tensor,
         cond: Option<&Tensor>,
         rope: &RopeTable,
-        context: Option<&KvBlock>,
+        context: &[&KvBlock],
         edit_probs: impl FnMut(Tensor) -> Result<Tensor>,
     ) -> Result<(Tensor, KvBlock)> {
         let (h, gate) = self.input_layernorm.forward(x, cond)?;
@@ -266,6 +265,19 @@ impl Decoder {
     /// Encodes a sequence that attends only to itself, returning every layer's keys/values
     /// (the prefix cache). The final hidden states are not needed by π0.5 and not computed.
     pub fn encode_cache(&self, x: &Tensor, rope: &RopeTable) -> Result<Vec<KvBlock>> {
+        self.encode_cache_after(x, rope, &[])
+    }
+
+    /// [`Decoder::encode_cache`] for tokens that also attend to earlier caches (each one
+    /// block per layer, read in order before the tokens' own keys): π0's state token, which
+    /// reads the prefix cache but not the actions after it.
+    pub fn encode_cache_after(
+        &self,
+        x: &Tensor,
+        rope: &RopeTable,
+        caches: &[&[KvBlock]],
+    ) -> Result<Vec<KvBlock>> {
+        self.check_caches(caches)?;
         let mut x = x.clone();
         let mut cache = Vec::with_capacity(self.layers.len());
         for (i, layer) in self.layers.iter().enumerate() {
@@ -286,12 +298,24 @@ impl Decoder {
                 };
                 (x.clone(), kv)
             } else {
-                layer.forward(&x, None, rope, None, Ok)?
+                let context: Vec<&KvBlock> = caches.iter().map(|c| &c[i]).collect();
+                layer.forward(&x, None, rope, &context, Ok)?
             };
             x = next;
             cache.push(kv);
         }
         Ok(cache)
+    }
+
+    fn check_caches(&self, caches: &[&[KvBlock]]) -> Result<()> {
+        if let Some(cache) = caches.iter().find(|c| c.len() != self.layers.len()) {
+            candle_core::bail!(
+                "key/value cache has {} layers, decoder has {}",
+                cache.len(),
+                self.layers.len()
+            );
+        }
+        Ok(())
     }
 
     /// Runs tokens that attend to `cache[layer]` and to each other, conditioned on `cond`,
@@ -304,17 +328,24 @@ impl Decoder {
         cache: &[KvBlock],
         observer: &mut dyn AttentionObserver,
     ) -> Result<Tensor> {
-        if cache.len() != self.layers.len() {
-            candle_core::bail!(
-                "key/value cache has {} layers, decoder has {}",
-                cache.len(),
-                self.layers.len()
-            );
-        }
+        self.forward_after(x, cond, rope, &[cache], observer)
+    }
+
+    /// [`Decoder::forward_with_cache`] over several caches, read in order at each layer
+    /// before the tokens' own keys (π0's actions: the prefix, then the state token).
+    pub fn forward_after(
+        &self,
+        x: &Tensor,
+        cond: Option<&Tensor>,
+        rope: &RopeTable,
+        caches: &[&[KvBlock]],
+        observer: &mut dyn AttentionObserver,
+    ) -> Result<Tensor> {
+        self.check_caches(caches)?;
         let mut x = x.clone();
-        for (i, (layer, context)) in self.layers.iter().zip(cache).enumerate() {
-            let (next, _) =
-                layer.forward(&x, cond, rope, Some(context), |p| observer.observe(i, p))?;
+        for (i, layer) in self.layers.iter().enumerate() {
+            let context: Vec<&KvBlock> = caches.iter().map(|c| &c[i]).collect();
+            let (next, _) = layer.forward(&x, cond, rope, &context, |p| observer.observe(i, p))?;
             x = next;
         }
         Ok(self.norm.forward(&x, cond)?.0)

@@ -9,7 +9,7 @@ use candle_nn::VarBuilder;
 use vla_core::weights::{require_dir, LoadErrors, NameScheme, Weights};
 use vla_core::CheckpointError;
 
-use crate::config::ModelConfig;
+use crate::config::{ModelConfig, PolicyType, PI05_TYPE};
 
 /// PaliGemma's token embedding, and the lm_head it is tied to (the only copy some files keep).
 const EMBED_TOKENS: &str =
@@ -31,10 +31,21 @@ pub struct Checkpoint {
 }
 
 impl Checkpoint {
+    /// A π0.5 checkpoint.
     pub fn open(dir: &Path) -> Result<Self, CheckpointError> {
+        Self::open_as(dir, &PI05_TYPE, &PI05_NAMES)
+    }
+
+    /// A checkpoint of `policy`'s type whose tensors are named by `names` (π0 shares
+    /// π0.5's PaliGemma names and its tied embedding).
+    pub fn open_as(
+        dir: &Path,
+        policy: &PolicyType,
+        names: &NameScheme,
+    ) -> Result<Self, CheckpointError> {
         require_dir(dir)?;
-        let config = ModelConfig::from_file(&dir.join("config.json"))?;
-        let weights = Arc::new(Weights::open(dir, &PI05_NAMES)?);
+        let config = ModelConfig::from_file_as(&dir.join("config.json"), policy)?;
+        let weights = Arc::new(Weights::open(dir, names)?);
         // The token embedding is under either name (see `Pi05::from_var_builder`); with
         // neither, say so rather than name only one of them as missing.
         if !weights.contains(EMBED_TOKENS) && !weights.contains(LM_HEAD) {

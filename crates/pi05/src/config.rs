@@ -41,6 +41,28 @@ pub enum Producer {
     Openpi,
 }
 
+/// The lerobot policy type a `config.json` must name, and the defaults that differ with it:
+/// lerobot 0.6.1's `PI0Config` and `PI05Config` are the same dataclass (the same fields, the
+/// same defaults) but for the type name and `tokenizer_max_length` (48 and 200), so one
+/// schema reads both.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PolicyType {
+    /// lerobot's `"type"`: `"pi05"`, `"pi0"`.
+    pub name: &'static str,
+    /// `tokenizer_max_length` when the file leaves it out.
+    pub tokenizer_max_length: usize,
+    /// The expert's norms are adaRMS conditioned on the time (π0.5), not plain (π0); lerobot's
+    /// `use_adarms` of the expert.
+    pub adaptive_expert: bool,
+}
+
+/// π0.5 (`PI05Config`).
+pub const PI05_TYPE: PolicyType = PolicyType {
+    name: "pi05",
+    tokenizer_max_length: 200,
+    adaptive_expert: true,
+};
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct ModelConfig {
     pub vision: SiglipConfig,
@@ -152,7 +174,13 @@ fn gemma_variant(
 pub const MAX_CONFIG_SIZE: usize = 1 << 20;
 
 impl ModelConfig {
+    /// A π0.5 `config.json`.
     pub fn from_file(path: &Path) -> Result<Self, CheckpointError> {
+        Self::from_file_as(path, &PI05_TYPE)
+    }
+
+    /// A `config.json` that must be of `policy`'s type.
+    pub fn from_file_as(path: &Path, policy: &PolicyType) -> Result<Self, CheckpointError> {
         let text = std::fs::read_to_string(path).map_err(|source| {
             let dir = path.parent().unwrap_or(Path::new("."));
             if source.kind() != std::io::ErrorKind::NotFound {
@@ -170,11 +198,20 @@ impl ModelConfig {
                 }
             }
         })?;
-        Self::from_json(&text, path)
+        Self::from_json_as(&text, path, policy)
     }
 
-    /// `path` is only used to name the file in errors.
+    /// A π0.5 config's text; `path` is only used to name the file in errors.
     pub fn from_json(text: &str, path: &Path) -> Result<Self, CheckpointError> {
+        Self::from_json_as(text, path, &PI05_TYPE)
+    }
+
+    /// A config's text that must be of `policy`'s type; `path` names the file in errors.
+    pub fn from_json_as(
+        text: &str,
+        path: &Path,
+        policy: &PolicyType,
+    ) -> Result<Self, CheckpointError> {
         let bad = |reason: String| CheckpointError::BadConfig {
             path: path.to_path_buf(),
             reason,
@@ -190,9 +227,10 @@ impl ModelConfig {
             }
         })?;
         if let Some(kind) = &raw.kind {
-            if kind != "pi05" {
+            if kind != policy.name {
                 return Err(bad(format!(
-                    "policy type is `{kind}`, this engine runs `pi05`"
+                    "policy type is `{kind}`, this loader runs `{}`",
+                    policy.name
                 )));
             }
         }
@@ -269,7 +307,9 @@ impl ModelConfig {
             max_action_dim: raw.max_action_dim.or(raw.action_dim).unwrap_or(32),
             max_state_dim: raw.max_state_dim.unwrap_or(32),
             num_inference_steps: raw.num_inference_steps.unwrap_or(10),
-            tokenizer_max_length: raw.tokenizer_max_length.unwrap_or(200),
+            tokenizer_max_length: raw
+                .tokenizer_max_length
+                .unwrap_or(policy.tokenizer_max_length),
             min_period: raw.min_period.unwrap_or(4e-3),
             max_period: raw.max_period.unwrap_or(4.0),
             cameras,

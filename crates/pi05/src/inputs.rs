@@ -19,8 +19,12 @@ pub struct RawInputs {
 impl RawInputs {
     pub fn load(path: &Path, device: &Device) -> Result<Self> {
         let data = read_input_file(path)?;
-        let file = TensorFile::parse(path, &data)?;
+        Self::read(&TensorFile::parse(path, &data)?, device)
+    }
 
+    /// The prefix's tensors and the noise from a parsed file (π0 reads its `state` beside
+    /// them from the same file).
+    pub fn read(file: &TensorFile, device: &Device) -> Result<Self> {
         let mut images = Vec::new();
         let mut image_masks = Vec::new();
         while file.has(&format!("image{}", images.len())) {

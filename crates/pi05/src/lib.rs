@@ -8,23 +8,29 @@
 //! 3. optionally, the expert's attention captured per step ([`vla_core::AttentionCapture`])
 //!    for the AutoHorizon crate, or edited ([`vla_core::Intervention`]).
 //!
-//! What every family shares (the Euler loop, the loader, capture, precision) is `vla-core`'s.
+//! What every family shares (the Euler loop, the loader, capture, precision) is `vla-core`'s;
+//! what π0 shares with π0.5 (the PaliGemma prefix, the config schema, the checkpoint names, the
+//! sampling loop over an [`ActionExpert`], the preprocessing) is public here for `vla-pi0`.
 
 pub mod checkpoint;
 pub mod config;
 pub mod inputs;
 pub mod model;
+pub mod pi_core;
 pub mod prefix;
 pub mod sampler;
+pub mod shared;
 
-pub use checkpoint::Checkpoint;
-pub use config::{ModelConfig, Producer};
+pub use checkpoint::{Checkpoint, PI05_NAMES};
+pub use config::{ModelConfig, PolicyType, Producer, PI05_TYPE};
 pub use inputs::RawInputs;
 pub use model::Pi05;
-pub use prefix::{PrefixCache, PrefixInputs};
-pub use sampler::Sample;
+pub use pi_core::PiCore;
+pub use prefix::{PaliGemma, PrefixCache, PrefixInputs};
+pub use sampler::{sample_flow, time_embedding, ActionExpert, Sample};
+pub use shared::{PiModel, PiNetwork, PiPolicy};
 pub mod network;
 pub mod processor;
 
 pub use network::FAMILY;
-pub use processor::TOKENIZER_FILES;
+pub use processor::{Pipeline, TOKENIZER_FILES};

@@ -1,54 +1,35 @@
 //! The π0.5 network: the PaliGemma backbone (SigLIP → projector, Gemma 2B), the Gemma 300M
-//! action expert with adaRMSNorm, and the action/time projections around it.
+//! action expert with adaRMSNorm ([`PiCore`]), and the action/time projections around it.
 
 use std::path::Path;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Arc;
 
-use candle_core::Device;
-use candle_nn::{Embedding, VarBuilder};
+use candle_core::{Device, Module, Tensor};
+use candle_nn::VarBuilder;
 use vla_backbone::linear::Linear;
-use vla_backbone::rope::Rope;
-use vla_backbone::{Decoder, VisionTower};
 
-use crate::checkpoint::Checkpoint;
-use crate::config::ModelConfig;
-use vla_core::{PolicyError, Precision, Result};
+use crate::checkpoint::PI05_NAMES;
+use crate::config::{ModelConfig, PI05_TYPE};
+use crate::pi_core::PiCore;
+use crate::prefix::{PrefixCache, PrefixInputs};
+use crate::sampler::{sample_flow, time_embedding, ActionExpert, Sample};
+use vla_backbone::AttentionObserver;
+use vla_core::{KeyLayout, Precision, Result, SampleOptions};
 
 /// The family's name, as users see it.
 pub const FAMILY_NAME: &str = "π0.5";
 
 pub struct Pi05 {
-    pub(crate) cfg: ModelConfig,
-    pub(crate) vision_tower: VisionTower,
-    pub(crate) multi_modal_projector: Linear,
-    pub(crate) embed_tokens: Embedding,
-    pub(crate) language_model: Decoder,
-    pub(crate) expert: Decoder,
+    pub(crate) core: PiCore,
     pub(crate) action_in_proj: Linear,
     pub(crate) action_out_proj: Linear,
     pub(crate) time_mlp_in: Linear,
     pub(crate) time_mlp_out: Linear,
-    pub(crate) vlm_rope: Rope,
-    pub(crate) expert_rope: Rope,
-    pub(crate) device: Device,
-    pub(crate) precision: Precision,
-    /// Counts prefix (vision + language model) passes, so callers can verify that several
-    /// noise samples shared one.
-    pub(crate) prefix_passes: AtomicUsize,
 }
 
 impl Pi05 {
     /// Loads a checkpoint directory (lerobot or openpi PyTorch layout).
     pub fn load(dir: &Path, precision: Precision, device: &Device) -> Result<Self> {
-        let checkpoint = Arc::new(Checkpoint::open(dir)?);
-        let (vb, errors) = checkpoint.var_builder(precision.weight_dtype(), device);
-        Self::from_var_builder(checkpoint.config().clone(), vb, precision).map_err(|e| match errors
-            .take()
-        {
-            Some(checkpoint_error) => PolicyError::Checkpoint(checkpoint_error),
-            None => e,
-        })
+        PiCore::load(dir, &PI05_TYPE, &PI05_NAMES, precision, device, Self::build)
     }
 
     /// `vb` is at the policy root (`paligemma_with_expert`, `action_in_proj`, … below it).
@@ -57,76 +38,105 @@ impl Pi05 {
         vb: VarBuilder,
         precision: Precision,
     ) -> Result<Self> {
-        let paligemma = vb.pp("paligemma_with_expert").pp("paligemma").pp("model");
-        let expert_vb = vb
-            .pp("paligemma_with_expert")
-            .pp("gemma_expert")
-            .pp("model");
-        let (vlm, expert) = (&cfg.vlm, &cfg.expert);
+        let core = PiCore::from_var_builder(cfg, &vb, precision, PI05_TYPE.adaptive_expert)?;
+        Self::build(core, &vb)
+    }
 
-        let vision_tower =
-            VisionTower::load(&cfg.vision, paligemma.pp("vision_tower").pp("vision_model"))?;
-        let multi_modal_projector = Linear::load(
-            cfg.vision.hidden_size,
-            vlm.width,
-            paligemma.pp("multi_modal_projector").pp("linear"),
-        )?;
-        let lm = paligemma.pp("language_model");
-        // PaliGemma ties its token embedding to lm_head, and `safetensors.torch.save_model`
-        // keeps one name of a shared tensor: lerobot/pi05_base, lerobot <= 0.4.4 fine-tunes and
-        // openpi's conversions hold it only as `…paligemma.lm_head.weight`. lerobot's loader
-        // then copies lm_head into embed_tokens (`_fix_pytorch_state_dict_keys`); a file with
-        // both keeps its embed_tokens (it is read after lm_head), and so do we.
-        let lm_head = vb.pp("paligemma_with_expert").pp("paligemma").pp("lm_head");
-        let embedding_vb = if !lm.pp("embed_tokens").contains_tensor("weight")
-            && lm_head.contains_tensor("weight")
-        {
-            lm_head
-        } else {
-            lm.pp("embed_tokens")
-        };
-        let embeddings = embedding_vb.get((cfg.vocab_size, vlm.width), "weight")?;
-        let embed_tokens = Embedding::new(embeddings, vlm.width);
-        let language_model = Decoder::load(vlm, None, lm)?;
-        let mut expert_decoder = Decoder::load(expert, Some(expert.width), expert_vb)?;
-        // The expert runs its 50 rows ten times a chunk: its weights are repacked for AMX
-        // once here instead of at every call (a no-op for f32 weights or without AMX).
-        expert_decoder.prepack_for_amx();
-
-        let w = expert.width;
+    fn build(core: PiCore, vb: &VarBuilder) -> Result<Self> {
+        let (cfg, w) = (&core.cfg, core.cfg.expert.width);
         Ok(Self {
             action_in_proj: Linear::load(cfg.max_action_dim, w, vb.pp("action_in_proj"))?,
             action_out_proj: Linear::load(w, cfg.max_action_dim, vb.pp("action_out_proj"))?,
             time_mlp_in: Linear::load(w, w, vb.pp("time_mlp_in"))?,
             time_mlp_out: Linear::load(w, w, vb.pp("time_mlp_out"))?,
-            vlm_rope: Rope::new(vlm.head_dim, vlm.rope_theta),
-            expert_rope: Rope::new(expert.head_dim, expert.rope_theta),
-            device: vb.device().clone(),
-            vision_tower,
-            multi_modal_projector,
-            embed_tokens,
-            language_model,
-            expert: expert_decoder,
-            precision,
-            prefix_passes: AtomicUsize::new(0),
-            cfg,
+            core,
         })
     }
 
     pub fn config(&self) -> &ModelConfig {
-        &self.cfg
+        &self.core.cfg
     }
 
     pub fn device(&self) -> &Device {
-        &self.device
+        &self.core.device
     }
 
     pub fn precision(&self) -> Precision {
-        self.precision
+        self.core.precision
     }
 
     /// How many prefix passes this model has run since it was loaded.
     pub fn prefix_passes(&self) -> usize {
-        self.prefix_passes.load(Ordering::Relaxed)
+        self.core.paligemma.passes()
+    }
+
+    /// Embeds the observation and runs the language model over it once.
+    pub fn encode_prefix(&self, inputs: &PrefixInputs) -> Result<PrefixCache> {
+        self.core.paligemma.encode_prefix(inputs)
+    }
+
+    /// The vision tower and projector over the kept cameras alone, for timing.
+    pub fn embed_images(&self, inputs: &PrefixInputs) -> Result<Option<Tensor>> {
+        self.core.paligemma.embed_images(inputs)
+    }
+}
+
+impl ActionExpert for Pi05 {
+    type Encoded = PrefixCache;
+
+    fn core(&self) -> &PiCore {
+        &self.core
+    }
+
+    fn key_layout(prefix: &PrefixCache) -> &KeyLayout {
+        &prefix.layout
+    }
+
+    /// The time MLP silu(out(silu(in(emb)))) conditions every adaRMSNorm; the actions attend
+    /// to the prefix and to each other.
+    fn velocity(
+        &self,
+        prefix: &PrefixCache,
+        x_t: &Tensor,
+        t: f32,
+        observer: &mut dyn AttentionObserver,
+    ) -> Result<Tensor> {
+        let core = &self.core;
+        let chunk = x_t.dims()[1];
+        let embedding = time_embedding(&core.cfg, t, &core.device)?;
+        let hidden = candle_nn::ops::silu(&self.time_mlp_in.forward(&embedding)?)?;
+        let cond = candle_nn::ops::silu(&self.time_mlp_out.forward(&hidden)?)?;
+        let tokens = self.action_in_proj.forward(x_t)?;
+        let offset = prefix.len() as i64;
+        let positions: Vec<i64> = (0..chunk as i64).map(|i| offset + i).collect();
+        let rope = core.expert_rope.table(&positions, &core.device)?;
+        let hidden =
+            core.expert
+                .forward_with_cache(&tokens, Some(&cond), &rope, &prefix.kv, observer)?;
+        Ok(self.action_out_proj.forward(&hidden)?)
+    }
+}
+
+impl Pi05 {
+    /// Integrates the flow from `noise` (B, chunk, max_action_dim) to actions, reusing the
+    /// prefix cache at every step; B > 1 draws several chunks from one prefix pass.
+    pub fn sample(
+        &self,
+        prefix: &PrefixCache,
+        noise: &Tensor,
+        options: &SampleOptions,
+    ) -> Result<Sample> {
+        sample_flow(self, prefix, noise, options)
+    }
+
+    /// `sample_actions` of the reference: prefix pass, then the Euler loop.
+    pub fn sample_actions(
+        &self,
+        inputs: &PrefixInputs,
+        noise: &Tensor,
+        options: &SampleOptions,
+    ) -> Result<Sample> {
+        let prefix = self.encode_prefix(inputs)?;
+        self.sample(&prefix, noise, options)
     }
 }

@@ -1,18 +1,19 @@
-//! π0.5 behind the family seam of `vla-core`: its network ([`Network`]), its robot pipeline
+//! π0.5 behind the family seam of `vla-core`: its network (a [`PiNetwork`]), its robot pipeline
 //! (`processor.rs`) and how its checkpoints are recognised ([`FAMILY`]).
 
 use std::path::Path;
 
-use candle_core::{Device, Tensor};
-use vla_core::family::{
-    Encoded, Family, FamilyPolicy, LoadOptions, ModelInputs, ModelSample, Network, RawModelInputs,
-};
-use vla_core::{Intervention, Result, SampleOptions};
+use candle_core::Tensor;
+use vla_core::family::preprocess_error;
+use vla_core::family::{Family, FamilyPolicy, LoadOptions, Observation};
+use vla_core::Result;
 
+use crate::config::ModelConfig;
 use crate::inputs::RawInputs;
 use crate::model::{Pi05, FAMILY_NAME as NAME};
 use crate::prefix::{PrefixCache, PrefixInputs};
-use crate::processor::Pi05Policy;
+use crate::processor::Pipeline;
+use crate::shared::{PiModel, PiNetwork, PiPolicy};
 
 /// π0.5 claims every checkpoint no other family claims: lerobot's `"type": "pi05"` and openpi's
 /// five-field config have no other common mark, and its config parser says what is wrong with
@@ -20,82 +21,54 @@ use crate::processor::Pi05Policy;
 pub const FAMILY: Family = Family {
     name: NAME,
     claims: |_| true,
-    load_network: |dir, _, precision, device| Ok(Box::new(Pi05::load(dir, precision, device)?)),
+    load_network: |dir, _, precision, device| {
+        Ok(Box::new(PiNetwork(Pi05::load(dir, precision, device)?)))
+    },
+    // The pipeline's files first (a missing tokenizer is reported before the weights load).
     load_policy: |dir, options: &LoadOptions, precision, device| {
-        let (policy, warnings) = Pi05Policy::load(dir, options, precision, device)?;
+        let config = ModelConfig::from_file(&dir.join("config.json"))?;
+        let (pipeline, warnings) = Pipeline::load(dir, options, &config, NAME)?;
+        let policy = PiPolicy::new(Pi05::load(dir, precision, device)?, pipeline);
         Ok((Box::new(policy) as Box<dyn FamilyPolicy>, warnings))
     },
 };
 
-impl Network for Pi05 {
-    fn family(&self) -> &'static str {
-        NAME
+impl PiModel for Pi05 {
+    const NAME: &'static str = NAME;
+    type Inputs = PrefixInputs;
+
+    fn load_inputs(&self, path: &Path) -> Result<(PrefixInputs, Option<Tensor>)> {
+        let raw = RawInputs::load(path, self.device())?;
+        Ok((raw.prefix, raw.noise))
     }
 
-    fn chunk_size(&self) -> usize {
-        self.config().chunk_size
+    fn prefix_inputs(inputs: &PrefixInputs) -> &PrefixInputs {
+        inputs
     }
 
-    fn action_width(&self) -> usize {
-        self.config().max_action_dim
+    fn encode(&self, inputs: &PrefixInputs) -> Result<PrefixCache> {
+        self.encode_prefix(inputs)
     }
 
-    fn num_steps(&self) -> usize {
-        self.config().num_inference_steps
-    }
-
-    fn image_size(&self) -> usize {
-        self.config().vision.image_size
-    }
-
-    fn device(&self) -> &Device {
-        Pi05::device(self)
-    }
-
-    fn encode_passes(&self) -> usize {
-        self.prefix_passes()
-    }
-
-    fn context_keys(&self) -> (Vec<String>, &'static str) {
-        let cameras = self.config().cameras.iter();
-        let names = cameras.map(|c| c.short_name().to_string()).collect();
-        (names, "vision | language")
-    }
-
-    fn load_inputs(&self, path: &Path) -> Result<RawModelInputs> {
-        let raw = RawInputs::load(path, Pi05::device(self))?;
-        Ok(RawModelInputs {
-            inputs: ModelInputs::new(raw.prefix),
-            noise: raw.noise,
-        })
-    }
-
-    fn embed_images(&self, inputs: &ModelInputs) -> Result<()> {
-        Pi05::embed_images(self, inputs.get::<PrefixInputs>(NAME)?)?;
-        Ok(())
-    }
-
-    fn encode(&self, inputs: &ModelInputs) -> Result<Encoded> {
-        let prefix = self.encode_prefix(inputs.get::<PrefixInputs>(NAME)?)?;
-        Ok(Encoded::new(prefix))
-    }
-
-    fn check_intervention(&self, _: Option<&Intervention>) -> Result<()> {
-        Ok(())
-    }
-
-    fn sample(
+    fn prepare(
         &self,
-        encoded: &Encoded,
-        noise: &Tensor,
-        options: &SampleOptions,
-    ) -> Result<ModelSample> {
-        let sample = Pi05::sample(self, encoded.get::<PrefixCache>(NAME)?, noise, options)?;
-        Ok(ModelSample {
-            actions: sample.actions,
-            attention: sample.attention,
-            extra_attention: Vec::new(),
-            capture_time: sample.capture_time,
-        })
+        pipeline: &Pipeline,
+        observation: &Observation,
+    ) -> Result<(PrefixInputs, Vec<String>)> {
+        prepare(self, pipeline, observation)
     }
+}
+
+/// π0.5 writes the normalised state into the prompt.
+fn prepare(
+    model: &Pi05,
+    pipeline: &Pipeline,
+    observation: &Observation,
+) -> Result<(PrefixInputs, Vec<String>)> {
+    let normalized = pipeline.normalized_state(observation)?;
+    let tokenized = pipeline
+        .tokenizer()
+        .encode(&observation.prompt, &normalized)
+        .map_err(preprocess_error)?;
+    pipeline.prefix(observation, model.device(), tokenized)
 }

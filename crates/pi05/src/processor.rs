@@ -1,22 +1,20 @@
 //! π0.5's preprocessing around its network, as the checkpoint's producer does it: frames
 //! resized (lerobot inside its model, openpi in its client) into the camera slots (a camera not
 //! given is masked), the state normalised and written into the prompt, actions un-normalised
-//! (and made absolute where lerobot trained on relative actions).
+//! (and made absolute where lerobot trained on relative actions). All but the prompt is
+//! [`Pipeline`], which π0 shares.
 
 use std::path::{Path, PathBuf};
 
 use candle_core::Tensor;
-use vla_core::family::{
-    camera_slot, preprocess_error, FamilyPolicy, LoadOptions, ModelInputs, Network, Observation,
-    PolicySpec,
-};
-use vla_core::{PolicyError, Precision, Result};
+use vla_core::family::{camera_slot, preprocess_error, LoadOptions, Observation, PolicySpec};
+use vla_core::{PolicyError, Result};
 use vla_preprocess::{
     ImagePreprocessor, Normalizer, PromptTokenizer, RelativeActions, ResizeMethod, RgbImage,
+    Tokenized,
 };
 
 use crate::config::{ModelConfig, Producer};
-use crate::model::{Pi05, FAMILY_NAME};
 use crate::prefix::PrefixInputs;
 
 /// Where a checkpoint (or tokenizer) directory may keep its tokenizer, in the order they are
@@ -27,8 +25,10 @@ pub const TOKENIZER_FILES: [&str; 3] = [
     "tokenizer.model",
 ];
 
-pub(crate) struct Pi05Policy {
-    model: Pi05,
+/// The preprocessing π0 and π0.5 share (lerobot's processors for both are
+/// `make_default_policy_processor_steps` around a tokenizer step): the cameras into their slots,
+/// the state normalised, the actions un-normalised and made absolute.
+pub struct Pipeline {
     cfg: ModelConfig,
     spec: PolicySpec,
     tokenizer: PromptTokenizer,
@@ -38,14 +38,15 @@ pub(crate) struct Pi05Policy {
     images: ImagePreprocessor,
 }
 
-impl Pi05Policy {
+impl Pipeline {
     /// The tokenizer first (so a missing one is reported before gigabytes of weights load),
-    /// then the stats, then the model. Returns the load warnings beside the policy.
-    pub(crate) fn load(
+    /// then the stats, for the checkpoint in `dir` whose config is `cfg`. Returns the load
+    /// warnings beside the pipeline.
+    pub fn load(
         dir: &Path,
         options: &LoadOptions,
-        precision: Precision,
-        device: &candle_core::Device,
+        cfg: &ModelConfig,
+        family: &'static str,
     ) -> Result<(Self, Vec<String>)> {
         let tokenizer_path: PathBuf = match &options.tokenizer {
             Some(path) => path.clone(),
@@ -54,23 +55,20 @@ impl Pi05Policy {
                 .map(|name| dir.join(name))
                 .find(|path| path.is_file())
                 .ok_or_else(|| {
-                    // Published π0.5 checkpoints do not ship PaliGemma's tokenizer; say where it is.
+                    // Published π checkpoints do not ship PaliGemma's tokenizer; say where it is.
                     PolicyError::Input(format!(
                         "{} has no tokenizer.json: pass --tokenizer PATH (PaliGemma's tokenizer.json, from google/paligemma-3b-pt-224, or openpi's paligemma_tokenizer.model)",
                         dir.display()
                     ))
                 })?,
         };
-        let config = ModelConfig::from_file(&dir.join("config.json"))?;
-        let tokenizer = PromptTokenizer::from_file(&tokenizer_path, config.tokenizer_max_length)
+        let tokenizer = PromptTokenizer::from_file(&tokenizer_path, cfg.tokenizer_max_length)
             .map_err(preprocess_error)?
-            .with_format(options.prompt_format, config.max_state_dim);
+            .with_format(options.prompt_format, cfg.max_state_dim);
         let relative_actions =
-            RelativeActions::load(dir, config.relative_actions).map_err(preprocess_error)?;
+            RelativeActions::load(dir, cfg.relative_actions).map_err(preprocess_error)?;
         let (normalizer, warnings) = Normalizer::load_for_asset(dir, options.asset_id.as_deref())
             .map_err(preprocess_error)?;
-        let model = Pi05::load(dir, precision, device)?;
-        let cfg = model.config().clone();
         let resize = match cfg.producer {
             Producer::Lerobot => ResizeMethod::LerobotTorch,
             Producer::Openpi => ResizeMethod::OpenpiClient,
@@ -81,7 +79,7 @@ impl Pi05Policy {
             .unwrap_or(cfg.max_action_dim)
             .min(cfg.max_action_dim);
         let spec = PolicySpec {
-            family: FAMILY_NAME,
+            family,
             cameras: cfg.cameras.clone(),
             image_size: cfg.vision.image_size,
             chunk_size: cfg.chunk_size,
@@ -96,29 +94,31 @@ impl Pi05Policy {
             max_state_dim: cfg.state_dim,
             every_camera_required: false,
         };
-        let policy = Self {
+        let pipeline = Self {
             images: ImagePreprocessor::with_method(cfg.vision.image_size, resize),
             tokenizer,
             normalizer,
             relative_actions,
             spec,
-            cfg,
-            model,
+            cfg: cfg.clone(),
         };
-        Ok((policy, warnings.into_iter().map(|w| w.0).collect()))
-    }
-}
-
-impl FamilyPolicy for Pi05Policy {
-    fn network(&self) -> &dyn Network {
-        &self.model
+        Ok((pipeline, warnings.into_iter().map(|w| w.0).collect()))
     }
 
-    fn spec(&self) -> &PolicySpec {
+    pub fn spec(&self) -> &PolicySpec {
         &self.spec
     }
 
-    fn prepare(&self, observation: &Observation) -> Result<(ModelInputs, Vec<String>)> {
+    pub fn tokenizer(&self) -> &PromptTokenizer {
+        &self.tokenizer
+    }
+
+    /// The frames in their camera slots, resized; a camera not given is a masked slot.
+    fn images(
+        &self,
+        observation: &Observation,
+        device: &candle_core::Device,
+    ) -> Result<(Vec<Tensor>, Vec<bool>)> {
         let cfg = &self.cfg;
         let slots = cfg.cameras.len().max(1);
         let mut frames: Vec<Option<&RgbImage>> = vec![None; slots];
@@ -133,7 +133,6 @@ impl FamilyPolicy for Pi05Policy {
             }
             frames[slot] = Some(image);
         }
-        let device = self.model.device();
         let s = cfg.vision.image_size;
         let mut images = Vec::with_capacity(slots);
         let mut image_masks = Vec::with_capacity(slots);
@@ -145,25 +144,18 @@ impl FamilyPolicy for Pi05Policy {
             images.push(Tensor::from_vec(processed.pixels, (3, s, s), device)?);
             image_masks.push(processed.mask);
         }
-        let state = observation.state.clone().unwrap_or_default();
-        if observation.state.is_some() {
-            self.spec.check_state_len(state.len())?;
-        }
-        if self.relative_actions.is_some() && state.len() < self.spec.action_dim {
-            return Err(PolicyError::Input(format!(
-                "this checkpoint predicts actions relative to the robot state: send the state ({} values or more, got {})",
-                self.spec.action_dim,
-                state.len()
-            )));
-        }
-        let normalized = self
-            .normalizer
-            .normalize_state(&state)
-            .map_err(preprocess_error)?;
-        let tokenized = self
-            .tokenizer
-            .encode(&observation.prompt, &normalized)
-            .map_err(preprocess_error)?;
+        Ok((images, image_masks))
+    }
+
+    /// The prefix inputs: the frames in their slots and the tokenized prompt, with the
+    /// tokenizer's warnings (the prompt cut off).
+    pub fn prefix(
+        &self,
+        observation: &Observation,
+        device: &candle_core::Device,
+        tokenized: Tokenized,
+    ) -> Result<(PrefixInputs, Vec<String>)> {
+        let (images, image_masks) = self.images(observation, device)?;
         let warnings = tokenized
             .warning(self.tokenizer.max_len())
             .into_iter()
@@ -175,10 +167,29 @@ impl FamilyPolicy for Pi05Policy {
             tokens: tokenized.tokens,
             token_mask: tokenized.mask,
         };
-        Ok((ModelInputs::new(inputs), warnings))
+        Ok((inputs, warnings))
     }
 
-    fn to_robot(&self, row: &[f32], observation: &Observation) -> Result<Vec<f32>> {
+    /// The observation's state, checked against the checkpoint and normalised.
+    pub fn normalized_state(&self, observation: &Observation) -> Result<Vec<f32>> {
+        let state = observation.state.clone().unwrap_or_default();
+        if observation.state.is_some() {
+            self.spec.check_state_len(state.len())?;
+        }
+        if self.relative_actions.is_some() && state.len() < self.spec.action_dim {
+            return Err(PolicyError::Input(format!(
+                "this checkpoint predicts actions relative to the robot state: send the state ({} values or more, got {})",
+                self.spec.action_dim,
+                state.len()
+            )));
+        }
+        self.normalizer
+            .normalize_state(&state)
+            .map_err(preprocess_error)
+    }
+
+    /// See [`FamilyPolicy::to_robot`].
+    pub fn to_robot(&self, row: &[f32], observation: &Observation) -> Result<Vec<f32>> {
         let (width, action_dim) = (self.spec.action_width, self.spec.action_dim);
         let mut actions = self
             .normalizer
@@ -193,7 +204,8 @@ impl FamilyPolicy for Pi05Policy {
         Ok(actions)
     }
 
-    fn to_model(&self, actions: &[f32], observation: &Observation) -> Result<Vec<f32>> {
+    /// See [`FamilyPolicy::to_model`].
+    pub fn to_model(&self, actions: &[f32], observation: &Observation) -> Result<Vec<f32>> {
         let action_dim = self.spec.action_dim;
         let mut actions = actions.to_vec();
         if let Some(relative) = &self.relative_actions {

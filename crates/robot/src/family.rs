@@ -1,17 +1,18 @@
 //! The families the engine runs, and the one place that picks a checkpoint's: each family
-//! crate describes itself with a [`Family`] (`vla_pi05::FAMILY`, `vla_groot::FAMILY`), and
-//! [`family_of`] asks them in order whether the checkpoint's `config.json` is theirs. Nothing
-//! else in the robot layer, the command line or the server names a family.
+//! crate describes itself with a [`Family`] (`vla_pi0::FAMILY`, `vla_pi05::FAMILY`,
+//! `vla_groot::FAMILY`), and [`family_of`] asks them in order whether the checkpoint's
+//! `config.json` is theirs. Nothing else in the robot layer, the command line or the server
+//! names a family.
 
 use std::path::Path;
 
 use vla_core::family::Network;
 use vla_core::{CheckpointError, Device, Family, Precision, Result};
 
-/// Every family, in the order they are asked. π0.5 comes last: it takes any config no other
-/// family claims (lerobot's and openpi's π0.5 configs share no mark), and its parser names
-/// what is wrong with one that is neither.
-pub const FAMILIES: [&Family; 2] = [&vla_groot::FAMILY, &vla_pi05::FAMILY];
+/// Every family, in the order they are asked. π0 claims lerobot's `"type": "pi0"`; π0.5 comes
+/// last: it takes any config no other family claims (lerobot's and openpi's π0.5 configs share
+/// no mark), and its parser names what is wrong with one that is neither.
+pub const FAMILIES: [&Family; 3] = [&vla_groot::FAMILY, &vla_pi0::FAMILY, &vla_pi05::FAMILY];
 
 /// The largest `config.json` read (real ones are a few kB).
 const MAX_CONFIG_BYTES: u64 = 1 << 20;
