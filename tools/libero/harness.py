@@ -63,6 +63,23 @@ Server, binary_info, commit, default_strategies, machine, summarize = (
 
 # openpi's LIBERO example keys -> the cameras openpi's LiberoInputs fills (vla serve --camera-map)
 CAMERA_MAP = ["--camera-map", "observation/image=base_0_rgb", "--camera-map", "observation/wrist_image=left_wrist_0_rgb"]
+# ... -> the cameras of checkpoints trained on lerobot's LIBERO datasets (observation.images.image, .wrist_image)
+LEROBOT_DATASET_MAP = ["--camera-map", "observation/image=image", "--camera-map", "observation/wrist_image=wrist_image"]
+
+
+def camera_map_for(model: str | Path) -> list[str]:
+    """The --camera-map options for a checkpoint, from its config.json's cameras: π0.5's slots
+    (openpi's conversions, whose config lists no features, and lerobot's pi05 layouts) or the
+    names of lerobot's LIBERO datasets."""
+    cfg_path = Path(model) / "config.json"
+    feats = json.loads(cfg_path.read_text()).get("input_features") or {} if cfg_path.is_file() else {}
+    cams = {k.removeprefix("observation.images.") for k in feats if k.startswith("observation.images.")}
+    if not cams or {"base_0_rgb", "left_wrist_0_rgb"} <= cams:
+        return CAMERA_MAP
+    if {"image", "wrist_image"} <= cams:
+        return LEROBOT_DATASET_MAP
+    raise SystemExit(f"libero harness: {model}: cameras {sorted(cams)}; which is the agent view and which the "
+                     f"wrist? pass --serve-arg=--camera-map --serve-arg=observation/image=CAMERA (and the wrist's)")
 CONTROL_HZ = 20  # LIBERO's control frequency (robosuite control_freq)
 
 
@@ -75,6 +92,9 @@ def run_episode(policy, env: lenv.LiberoEnv, state: int, max_steps: int, latency
     dt = 1.0 / CONTROL_HZ
     env.reset(state)
     obs, *_ = env.settle(render_last=True)
+    # where the objects start (after settling): how far this episode is from the training demos
+    start = {k.removesuffix("_pos"): [round(float(x), 5) for x in obs[k][:2]]
+             for k in ("akita_black_bowl_1_pos", "plate_1_pos") if k in obs}
     plan = collections.deque()
     horizons, rtt, infer_ms, reach = [], [], [], []
     vel, jerk = [], []
@@ -132,6 +152,7 @@ def run_episode(policy, env: lenv.LiberoEnv, state: int, max_steps: int, latency
         "infer_ms_mean": float(np.mean(infer_ms)) if infer_ms else None,
         "vel_mean": float(np.mean(vel)) if vel else 0.0, "jerk_mean": float(np.mean(jerk)) if jerk else 0.0,
         "stall_ticks": stall, "hand_object_m": [r for r in reach if r is not None], "error": error,
+        "start_xy": start,
     }
 
 
@@ -167,6 +188,8 @@ def run_suite(args) -> dict:
         "vla_binary": binary_info(args.vla), "command": " ".join(sys.argv),
     })
     cells = results.setdefault("cells", {})
+    cmap = [] if any(a == "--camera-map" for a in args.serve_arg) else camera_map_for(args.model)
+    results["meta"]["camera_map"] = cmap + [a for a in args.serve_arg]
     t_all = time.time()
     envs = {}
     for strat in strategies:
@@ -175,7 +198,7 @@ def run_suite(args) -> dict:
         if not todo:
             continue
         server = Server(args.vla, args.model, strat, args.server_seed,
-                        out / f"serve_{re.sub('[^A-Za-z0-9.]+', '_', strat)}.log", CAMERA_MAP + args.serve_arg)
+                        out / f"serve_{re.sub('[^A-Za-z0-9.]+', '_', strat)}.log", cmap + args.serve_arg)
         try:
             policy = websocket_client_policy.WebsocketClientPolicy(host="127.0.0.1", port=server.port)
             for task in todo:
