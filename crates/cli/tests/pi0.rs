@@ -1,0 +1,164 @@
+//! π0 through the command line, against lerobot 0.6.1 on the fixtures
+//! tools/reference/make_pi0_fixtures.py wrote with `PI0Policy.save_pretrained`:
+//!
+//! * the raw-input contract, `vla infer --model DIR --inputs FILE --json --dump-attention OUT`,
+//!   FILE holding `image0…`, `image_mask0…`, `tokens`, `token_mask`, `state` (1, max_state_dim)
+//!   and `noise`: lerobot's `sample_actions` actions and its expert attention (the state key
+//!   among the keys), and `vla horizon` reading that dump to the horizon `vla infer` printed;
+//! * frames + prompt + raw state (`--image`, `--prompt`, `--state`): lerobot's whole pipeline
+//!   (its processors, `predict_action_chunk`, un-normalisation) in the robot's units;
+//! * `vla bench` names the family.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::{json_actions, max_diff, npy_f32};
+use vla_core::tensor_file::TensorFile;
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures")
+        .join(name)
+}
+
+fn tensor(path: &Path, key: &str) -> (Vec<usize>, Vec<f32>) {
+    let data = std::fs::read(path).unwrap();
+    TensorFile::parse(path, &data)
+        .and_then(|file| file.f32s(key, None))
+        .unwrap_or_else(|e| panic!("{key}: {e}"))
+}
+
+fn run(args: &[&std::ffi::OsStr]) -> serde_json::Value {
+    let out = common::vla_command().args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON output")
+}
+
+fn flat_actions(json: &serde_json::Value) -> Vec<f32> {
+    json_actions(json)
+        .into_iter()
+        .flatten()
+        .map(|v| v as f32)
+        .collect()
+}
+
+#[test]
+fn raw_inputs_contract_and_its_dump_match_lerobot() {
+    for name in ["pi0_f32_3cam_masked", "pi0_bf16_2cam"] {
+        let dir = fixture(name);
+        let reference = dir.join("reference.safetensors");
+        let tmp = tempfile::tempdir().unwrap();
+        let dump = tmp.path().join("attention.safetensors");
+        let json = run(&[
+            "infer".as_ref(),
+            "--model".as_ref(),
+            dir.join("checkpoint").as_os_str(),
+            "--inputs".as_ref(),
+            reference.as_os_str(),
+            "--json".as_ref(),
+            "--capture-steps".as_ref(),
+            "all".as_ref(),
+            "--dump-attention".as_ref(),
+            dump.as_os_str(),
+        ]);
+        let (_, want) = tensor(&reference, "actions");
+        let diff = max_diff(&flat_actions(&json), &want);
+        eprintln!("{name}: vla infer --inputs actions max |Δ| = {diff:e}");
+        assert!(diff <= 1e-4, "{name}: actions differ by {diff:e}");
+
+        let (ref_shape, ref_attention) = tensor(&reference, "attention");
+        let (shape, attention) = tensor(&dump, "attention");
+        assert_eq!(shape, ref_shape);
+        let diff = vla_kernels::test_support::max_abs_diff("attention", &attention, &ref_attention);
+        eprintln!("{name}: dumped attention max |Δ| = {diff:e}");
+        assert!(diff <= 1e-5, "{name}: attention differs by {diff:e}");
+
+        // `vla horizon` on the dump decides what `vla infer` decided (both read step 2).
+        let horizon = run(&[
+            "horizon".as_ref(),
+            "--attention".as_ref(),
+            dump.as_os_str(),
+            "--json".as_ref(),
+        ]);
+        assert_eq!(horizon["horizon"], json["horizon"], "{name}: {horizon}");
+        let chunk = ref_shape[3] as u64;
+        let h = json["horizon"].as_u64().expect("a horizon");
+        assert!((1..=chunk).contains(&h), "{name}: horizon {h}");
+    }
+}
+
+#[test]
+fn frames_prompt_and_raw_state_match_lerobots_pipeline() {
+    let dir = fixture("pi0_f32_1cam");
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("meta.json")).unwrap()).unwrap();
+    let pipeline = &meta["pipeline"];
+    let task = pipeline["task"].as_str().unwrap();
+    let image = format!(
+        "{}={}",
+        pipeline["camera"].as_str().unwrap(),
+        dir.join(pipeline["frame"].as_str().unwrap()).display()
+    );
+    let reference = dir.join("pipeline.safetensors");
+    let (_, state) = tensor(&reference, "state");
+    let state: Vec<String> = state.iter().map(|v| v.to_string()).collect();
+    let state = format!("--state={}", state.join(","));
+    let (shape, noise) = tensor(&reference, "noise");
+    let tmp = tempfile::tempdir().unwrap();
+    let noise_file = tmp.path().join("noise.npy");
+    std::fs::write(&noise_file, npy_f32(&shape[1..], &noise)).unwrap();
+    let json = run(&[
+        "infer".as_ref(),
+        "--model".as_ref(),
+        dir.join("checkpoint").as_os_str(),
+        "--tokenizer".as_ref(),
+        dir.join("tokenizer.json").as_os_str(),
+        "--image".as_ref(),
+        image.as_ref(),
+        "--prompt".as_ref(),
+        task.as_ref(),
+        state.as_ref(),
+        "--noise".as_ref(),
+        noise_file.as_os_str(),
+        "--json".as_ref(),
+    ]);
+    let (want_shape, want) = tensor(&reference, "actions");
+    let got = flat_actions(&json);
+    assert_eq!(got.len(), want_shape.iter().product::<usize>());
+    let diff = max_diff(&got, &want);
+    eprintln!("pi0_f32_1cam: frames + prompt + state, max |vla infer − lerobot| = {diff:e}");
+    assert!(diff <= 1e-4, "actions differ from lerobot's by {diff:e}");
+}
+
+#[test]
+fn bench_names_the_family() {
+    let dir = fixture("pi0_f32_1cam");
+    let json = run(&[
+        "bench".as_ref(),
+        "--model".as_ref(),
+        dir.join("checkpoint").as_os_str(),
+        "--inputs".as_ref(),
+        dir.join("reference.safetensors").as_os_str(),
+        "--runs".as_ref(),
+        "1".as_ref(),
+        "--json".as_ref(),
+    ]);
+    assert_eq!(json["family"], "π0", "{json}");
+}
+
+/// `family_of` tells π0 from π0.5 by lerobot's `type`.
+#[test]
+fn the_config_type_picks_the_family() {
+    let family = |name: &str| {
+        vla_robot::family_of(&fixture(name).join("checkpoint"))
+            .unwrap()
+            .name
+    };
+    assert_eq!(family("pi0_f32_1cam"), "π0");
+    assert_eq!(family("tiny_f32_1cam"), "π0.5");
+}
