@@ -162,3 +162,40 @@ fn the_config_type_picks_the_family() {
     assert_eq!(family("pi0_f32_1cam"), "π0");
     assert_eq!(family("tiny_f32_1cam"), "π0.5");
 }
+
+/// The controller library runs π0 as it runs π0.5: `RobotPolicy` (the checkpoint's own
+/// processors) under a `ChunkRunner` with AutoHorizon re-plans after each executed prefix.
+#[test]
+fn a_controller_runs_pi0_under_autohorizon() {
+    use vla_robot::{ChunkRunner, Device, Observation, Precision, RobotPolicy, Strategy};
+    let dir = fixture("pi0_f32_1cam");
+    let tokenizer = dir.join("tokenizer.json");
+    let policy = RobotPolicy::load(
+        &dir.join("checkpoint"),
+        Some(&tokenizer),
+        Precision::F32,
+        &Device::Cpu,
+    )
+    .unwrap();
+    assert_eq!(policy.model().family(), "π0");
+    let (action_dim, state_dim) = (policy.action_dim(), policy.required_state_dim());
+    assert_eq!((action_dim, state_dim), (7, Some(8)));
+    let frame = vla_robot::load_image(&dir.join("base_0_rgb.png")).unwrap();
+    let mut runner = ChunkRunner::new(policy, "autohorizon".parse::<Strategy>().unwrap());
+    for tick in 0..8 {
+        let observation = Observation {
+            images: vec![("base_0_rgb".into(), frame.clone())],
+            prompt: "pick up the red block".into(),
+            state: Some(vec![0.1 * tick as f32; 8]),
+        };
+        let action = runner.step(&observation).unwrap();
+        assert_eq!(action.len(), action_dim);
+        assert!(action.iter().all(|a| a.is_finite()), "{action:?}");
+    }
+    let horizons = runner.record().horizons();
+    assert!(
+        horizons.len() >= 2,
+        "8 ticks over chunks of 6: {horizons:?}"
+    );
+    assert!(horizons.iter().all(|h| (1..=6).contains(h)), "{horizons:?}");
+}
