@@ -6,8 +6,8 @@
 //! noise, lerobot's feature entries, and the family seam ([`family`]) through which the robot
 //! layer, the command line and the server drive any family without naming it.
 //!
-//! No family lives here: π0.5 is `vla-pi05`, GR00T N1.5 is `vla-groot`, and neither depends on
-//! the other.
+//! No family lives here: π0.5 is `vla-pi05`, π0 is `vla-pi0` (on π0.5's shared code), GR00T
+//! N1.5 is `vla-groot`, which depends on no other family.
 
 pub mod capture;
 pub mod error;
