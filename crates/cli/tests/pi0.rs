@@ -180,7 +180,7 @@ fn a_controller_runs_pi0_under_autohorizon() {
     assert_eq!(policy.model().family(), "π0");
     let (action_dim, state_dim) = (policy.action_dim(), policy.required_state_dim());
     assert_eq!((action_dim, state_dim), (7, Some(8)));
-    let frame = vla_robot::load_image(&dir.join("base_0_rgb.png")).unwrap();
+    let frame = vla_robot::load_image(dir.join("base_0_rgb.png")).unwrap();
     let mut runner = ChunkRunner::new(policy, "autohorizon".parse::<Strategy>().unwrap());
     for tick in 0..8 {
         let observation = Observation {
