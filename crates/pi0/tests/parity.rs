@@ -178,3 +178,37 @@ fn a_state_of_the_wrong_size_or_not_finite_is_an_error() {
     .to_string();
     assert!(e.contains("state"), "{e}");
 }
+
+/// The bf16 path (bf16 weights, activations rounded to bf16 at every linear layer, f32 sums)
+/// stays near the f32 path on the bf16 fixture. max |bf16 − f32| measured 2026-12-21 on an AMD
+/// EPYC Zen 4 (family 25 model 17; AVX-512F, AVX512-BF16, no AMX): 2.09e-2 at VLA_CPU=scalar,
+/// avx2, avx512 and avx512bf16 alike (max |action| 4.0). The bound is about 3 × that: room
+/// for another summation order, not for a broken kernel (which moves actions by O(1)).
+#[test]
+fn bf16_path_stays_near_the_f32_path() {
+    const BOUND: f64 = 0.06;
+    let (f32_model, inputs) = load("pi0_bf16_2cam");
+    let bf16_model = Pi0::load(
+        &fixture("pi0_bf16_2cam").join("checkpoint"),
+        Precision::Bf16,
+        &Device::Cpu,
+    )
+    .expect("checkpoint loads in bf16");
+    let noise = inputs.noise.clone().expect("fixture carries noise");
+    let options = SampleOptions::default();
+    let run = |model: &Pi0| {
+        flat(
+            &model
+                .sample_actions(&inputs.inputs, &noise, &options)
+                .unwrap()
+                .actions,
+        )
+    };
+    let drift = max_abs_diff("bf16 − f32 actions", &run(&bf16_model), &run(&f32_model));
+    println!("pi0_bf16_2cam: max |bf16 − f32| = {drift:e}");
+    assert!(
+        drift <= BOUND,
+        "bf16 drifts {drift:e} from f32 (bound {BOUND})"
+    );
+    assert!(drift > 0.0, "the bf16 path computed exactly the f32 path");
+}
