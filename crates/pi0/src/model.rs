@@ -34,11 +34,16 @@ impl Pi0 {
     fn build(core: PiCore, vb: &VarBuilder) -> Result<Self> {
         let (cfg, w) = (&core.cfg, core.cfg.expert.width);
         // lerobot's loader renames π0.5-style `time_mlp_*` to `action_time_mlp_*` for π0
-        // (`_fix_pytorch_state_dict_keys`): a file may hold either name.
+        // (`_fix_pytorch_state_dict_keys`): a file may hold either name. With neither, the
+        // error names π0's own.
         let mlp = |name: &str| {
             let renamed = vb.pp(name);
-            match name.strip_prefix("action_") {
-                Some(old) if !renamed.contains_tensor("weight") => vb.pp(old),
+            match name.strip_prefix("action_").map(|old| vb.pp(old)) {
+                Some(old)
+                    if !renamed.contains_tensor("weight") && old.contains_tensor("weight") =>
+                {
+                    old
+                }
                 _ => renamed,
             }
         };

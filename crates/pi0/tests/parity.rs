@@ -3,10 +3,10 @@
 //! noise: actions within 1e-4, the action queries' attention at every step and expert layer
 //! (state key included) within 1e-5.
 
-use std::path::{Path, PathBuf};
+mod common;
 
 use candle_core::{Device, Tensor};
-use vla_core::tensor_file::TensorFile;
+use common::{fixture, flat, load, reference};
 use vla_core::{Precision, SampleOptions, StepSelection};
 use vla_kernels::test_support::max_abs_diff;
 use vla_pi0::{Pi0, RawInputs};
@@ -14,35 +14,6 @@ use vla_pi05::ActionExpert;
 
 const ACTION_TOLERANCE: f64 = 1e-4;
 const ATTENTION_TOLERANCE: f64 = 1e-5;
-
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/fixtures")
-        .join(name)
-}
-
-/// An f32 tensor of the fixture's reference file, read by the engine's own raw-input reader.
-fn reference(name: &str, key: &str) -> (Vec<usize>, Vec<f32>) {
-    let path = fixture(name).join("reference.safetensors");
-    let data = std::fs::read(&path).expect("fixture readable");
-    TensorFile::parse(&path, &data)
-        .and_then(|file| file.f32s(key, None))
-        .unwrap_or_else(|e| panic!("{key}: {e}"))
-}
-
-fn load(name: &str) -> (Pi0, RawInputs) {
-    let device = Device::Cpu;
-    let model = Pi0::load(&fixture(name).join("checkpoint"), Precision::F32, &device)
-        .expect("checkpoint loads");
-    let n = model.config().max_state_dim;
-    let inputs = RawInputs::load(&fixture(name).join("reference.safetensors"), n, &device)
-        .expect("inputs load");
-    (model, inputs)
-}
-
-fn flat(t: &Tensor) -> Vec<f32> {
-    t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
-}
 
 fn check_fixture(name: &str) {
     let (model, inputs) = load(name);
