@@ -199,3 +199,68 @@ fn a_controller_runs_pi0_under_autohorizon() {
     );
     assert!(horizons.iter().all(|h| (1..=6).contains(h)), "{horizons:?}");
 }
+
+/// What `vla serve` runs per request, the openpi adapter over `RobotPolicy`, serves π0: an
+/// openpi observation (HWC uint8 frame, state, prompt) gets the chunk `vla infer --seed`
+/// gives for the same inputs, with AutoHorizon's execution horizon.
+#[test]
+fn the_openpi_server_policy_serves_pi0_as_vla_infer_computes_it() {
+    use vla_robot::{OpenpiPolicy, Precision, RobotPolicy, Strategy};
+    use vla_server::{NdArray, ServedPolicy, WireObservation};
+    let dir = fixture("pi0_f32_1cam");
+    let tokenizer = dir.join("tokenizer.json");
+    let checkpoint = dir.join("checkpoint");
+    let policy = RobotPolicy::load(
+        &checkpoint,
+        Some(&tokenizer),
+        Precision::F32,
+        &vla_robot::Device::Cpu,
+    )
+    .unwrap();
+    let strategy: Strategy = "autohorizon".parse().unwrap();
+    let name = vla_robot::model_name(&checkpoint);
+    let dir_name = checkpoint.display().to_string();
+    let mut served = OpenpiPolicy::new(policy, strategy, name, dir_name, 7);
+    let png = dir.join("base_0_rgb.png");
+    let frame = vla_robot::load_image(&png).unwrap();
+    let state = [0.3f32, -0.2, 0.1, 0.0, 0.5, -0.4, 0.2, 0.9];
+    let obs = WireObservation::new()
+        .with(
+            "observation.images.base_0_rgb",
+            NdArray::from_u8(vec![frame.height, frame.width, 3], frame.data.clone()).unwrap(),
+        )
+        .with(
+            "observation.state",
+            NdArray::from_f32(vec![8], &state).unwrap(),
+        )
+        .with("prompt", "pick up the red block");
+    let reply = served.infer(&obs).unwrap();
+    assert_eq!((reply.chunk_size, reply.action_dim), (6, 7));
+    let csv: Vec<String> = state.iter().map(|v| v.to_string()).collect();
+    let image = format!("base_0_rgb={}", png.display());
+    let state_arg = format!("--state={}", csv.join(","));
+    let json = run(&[
+        "infer".as_ref(),
+        "--model".as_ref(),
+        checkpoint.as_os_str(),
+        "--tokenizer".as_ref(),
+        tokenizer.as_os_str(),
+        "--image".as_ref(),
+        image.as_ref(),
+        "--prompt".as_ref(),
+        "pick up the red block".as_ref(),
+        state_arg.as_ref(),
+        "--seed".as_ref(),
+        "7".as_ref(),
+        "--json".as_ref(),
+    ]);
+    let diff = max_diff(&reply.actions, &flat_actions(&json));
+    assert!(
+        diff <= 1e-6,
+        "served chunk differs from vla infer --seed 7 by {diff:e}"
+    );
+    assert_eq!(
+        json["horizon"].as_u64(),
+        Some(reply.execution_horizon as u64)
+    );
+}
