@@ -244,6 +244,32 @@ def test_raw_bool_masks_are_taken_as_uint8():
     finite_equal(policy.infer_raw(as_bool).actions, policy.infer_raw(tensors).actions)
 
 
+def test_a_hub_id_loads_from_the_cache_as_vla_infer_does(tmp_path, monkeypatch):
+    # The cache layout huggingface_hub writes, offline: refs/main names the snapshot.
+    repo = tmp_path / "hub" / "models--someone--push-v3"
+    snapshot = repo / "snapshots" / "0123abc"
+    snapshot.mkdir(parents=True)
+    for file in PUSH.iterdir():
+        (snapshot / file.name).write_bytes(file.read_bytes())
+    (repo / "refs").mkdir()
+    (repo / "refs" / "main").write_text("0123abc")
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    prompt, state = push_example()
+    image = frame(np.random.default_rng(4), 48, 64)
+    write_png(tmp_path / "f.png", image)
+    chunk = vla.Policy.load("someone/push-v3", precision="f32").infer({"base_0_rgb": image}, prompt, state, seed=6)
+    out = subprocess.run(
+        [str(VLA_BIN), "infer", "--model", "someone/push-v3", "--image", str(tmp_path / "f.png"), "--prompt", prompt,
+         state_flag(state), "--seed", "6", "--json"],
+        capture_output=True, text=True, timeout=600, env=dict(os.environ),
+    )
+    assert out.returncode == 0, out.stderr
+    finite_equal(chunk.actions, cli_actions(json.loads(out.stdout)))
+    message = refused(lambda: vla.Policy.load("someone/not-cached"))
+    assert "not in the local cache" in message and "HF_HUB_OFFLINE" in message
+
+
 # ---- vla.horizon = vla horizon -------------------------------------------------------------
 
 
