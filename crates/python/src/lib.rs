@@ -7,6 +7,7 @@
 
 mod arrays;
 mod chunk;
+mod engine;
 mod error;
 mod horizon;
 mod policy;
