@@ -274,7 +274,9 @@ impl Policy {
     /// seed: the noise seed of this chunk (later chunks without a seed take the next seeds);
     /// noise: (chunk, action_width) or (K, chunk, action_width) instead of seeded noise.
     /// rtc: dict(prefix=<the previous chunk's unexecuted actions, rows × action_dim, robot
-    /// units>, delay=<steps that run before this chunk arrives>). capture: see the docs.
+    /// units>, delay=<steps that run before this chunk arrives>). capture: None/False (no
+    /// attention returned), True (the strategy's step, else step 2), "all", "0,2,9" or a
+    /// list of steps; the attention comes back in Chunk.attention.
     #[pyo3(signature = (images, prompt, state=None, seed=None, rtc=None, capture=None, noise=None))]
     #[allow(clippy::too_many_arguments)] // Python's keyword arguments
     fn infer(
