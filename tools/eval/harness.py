@@ -264,6 +264,19 @@ def summarize(episodes: list[dict]) -> dict:
     return out
 
 
+def close_cell(cell: dict, label: str, t0: float, results: dict, results_path: Path):
+    """A finished cell: its summary and wall time, one progress line, results.json rewritten."""
+    cell["summary"] = summarize(cell["episodes_data"])
+    cell["wall_s"] = round(time.time() - t0, 1)
+    sm = cell["summary"]
+    print(f"{label} success {sm['successes']}/{sm['episodes']} "
+          f"horizon {sm['horizon_mean'] or 0:.2f} steps {sm['steps_mean']:.1f} chunks {sm['chunks_mean']:.1f} "
+          f"infer {sm['infer_ms_mean'] or 0:.1f} ms"
+          + (f" late {sm['late_ticks_mean']:.1f} jump {sm['velocity_jump_mean'] or 0:.3f}"
+             if "late_ticks_mean" in sm else "") + f"  ({cell['wall_s']:.0f}s)", flush=True)
+    results_path.write_text(json.dumps(results, indent=1) + "\n")
+
+
 def run_suite(args) -> dict:
     from openpi_client import websocket_client_policy
 
@@ -327,15 +340,7 @@ def run_suite(args) -> dict:
                     else:
                         cell["episodes_data"].append(run_episode(policy, envs[task], args.seed_base + ep,
                                                                  args.max_steps, args.latency, args.probe))
-                cell["summary"] = summarize(cell["episodes_data"])
-                cell["wall_s"] = round(time.time() - t0, 1)
-                sm = cell["summary"]
-                print(f"{task:24s} {strat:22s} success {sm['successes']}/{sm['episodes']} "
-                      f"horizon {sm['horizon_mean']:.2f} steps {sm['steps_mean']:.1f} chunks {sm['chunks_mean']:.1f} "
-                      f"infer {sm['infer_ms_mean'] or 0:.1f} ms"
-                      + (f" late {sm['late_ticks_mean']:.1f} jump {sm['velocity_jump_mean'] or 0:.3f}"
-                         if "late_ticks_mean" in sm else "") + f"  ({cell['wall_s']:.0f}s)", flush=True)
-                results_path.write_text(json.dumps(results, indent=1) + "\n")
+                close_cell(cell, f"{task:24s} {strat:22s}", t0, results, results_path)
         finally:
             server.stop()
     results["meta"]["wall_s_last_run"] = round(time.time() - t_all, 1)

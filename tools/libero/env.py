@@ -190,30 +190,22 @@ class LiberoEnv:
         the fixtures where openpi's episode `episode` has them (see the module doc). With
         `exact=False` the fixtures take the next draw of this env's stream instead (no replay:
         for demonstrations, whose fixtures need not be openpi's)."""
-        if not exact:
-            caller = np.random.get_state()
-            try:
+        caller = np.random.get_state()
+        try:
+            if not exact:
                 np.random.set_state(self._rng_free)
                 self.env.reset()
                 self._rng_free = np.random.get_state()
-            finally:
-                np.random.set_state(caller)
-            self._gate_cameras()
-            self._render = render
-            obs = self.env.set_init_state(self.initial_states[episode])
-            self._render = False
-            return self._finish(obs, render)
-        caller = np.random.get_state()
-        try:
-            known = max(k for k in self._rng_before if k <= episode)
-            if known < episode:
-                import warnings
+            else:
+                known = max(k for k in self._rng_before if k <= episode)
+                if known < episode:
+                    import warnings
 
-                warnings.warn(f"episode {episode} out of order: replaying {episode - known} resets (~8 s each)")
-            np.random.set_state(self._rng_before[known])
-            for k in range(known, episode + 1):
-                self.env.reset()  # a hard reset rebuilds the sim and the observables' sensors
-                self._rng_before[k + 1] = np.random.get_state()
+                    warnings.warn(f"episode {episode} out of order: replaying {episode - known} resets (~8 s each)")
+                np.random.set_state(self._rng_before[known])
+                for k in range(known, episode + 1):
+                    self.env.reset()  # a hard reset rebuilds the sim and the observables' sensors
+                    self._rng_before[k + 1] = np.random.get_state()
         finally:
             np.random.set_state(caller)
         self._gate_cameras()

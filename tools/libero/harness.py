@@ -58,8 +58,8 @@ def _meta_world_harness():
 
 
 _mw = _meta_world_harness()
-Server, binary_info, commit, default_strategies, machine, summarize = (
-    _mw.Server, _mw.binary_info, _mw.commit, _mw.default_strategies, _mw.machine, _mw.summarize)
+Server, binary_info, close_cell, commit, default_strategies, machine = (
+    _mw.Server, _mw.binary_info, _mw.close_cell, _mw.commit, _mw.default_strategies, _mw.machine)
 
 # openpi's LIBERO example keys -> the cameras openpi's LiberoInputs fills (vla serve --camera-map)
 CAMERA_MAP = ["--camera-map", "observation/image=base_0_rgb", "--camera-map", "observation/wrist_image=left_wrist_0_rgb"]
@@ -214,13 +214,7 @@ def run_suite(args) -> dict:
                     s = states[len(cell["episodes_data"])]
                     cell["episodes_data"].append(run_episode(policy, envs[task], s, max_steps, args.latency))
                     results_path.write_text(json.dumps(results, indent=1) + "\n")
-                cell["summary"] = summarize(cell["episodes_data"])
-                cell["wall_s"] = round(time.time() - t0, 1)
-                sm = cell["summary"]
-                print(f"{key:40s} success {sm['successes']}/{sm['episodes']} horizon {sm['horizon_mean'] or 0:.2f} "
-                      f"steps {sm['steps_mean']:.1f} chunks {sm['chunks_mean']:.1f} "
-                      f"infer {sm['infer_ms_mean'] or 0:.1f} ms ({cell['wall_s']:.0f}s)", flush=True)
-                results_path.write_text(json.dumps(results, indent=1) + "\n")
+                close_cell(cell, f"{key:40s}", t0, results, results_path)
         finally:
             server.stop()
     results["meta"]["wall_s_last_run"] = round(time.time() - t_all, 1)
