@@ -285,7 +285,7 @@ impl Policy {
         images: &Bound<'_, PyDict>,
         prompt: &str,
         state: Option<&Bound<'_, PyAny>>,
-        seed: Option<u64>,
+        seed: Option<&Bound<'_, PyAny>>,
         rtc: Option<&Bound<'_, PyDict>>,
         capture: Option<&Bound<'_, PyAny>>,
         noise: Option<&Bound<'_, PyAny>>,
@@ -296,7 +296,8 @@ impl Policy {
             ));
         }
         let no = pyo3::types::PyBool::new(py, false).to_owned().into_any();
-        let (call, return_attention) = self.call(py, seed, noise, rtc, capture.unwrap_or(&no))?;
+        let (call, return_attention) =
+            self.call(py, seed_arg(seed)?, noise, rtc, capture.unwrap_or(&no))?;
         let observation = Observation {
             images: arrays::frames(images)?,
             prompt: prompt.to_string(),
@@ -319,13 +320,14 @@ impl Policy {
         &self,
         py: Python<'_>,
         inputs: &Bound<'_, PyAny>,
-        seed: Option<u64>,
+        seed: Option<&Bound<'_, PyAny>>,
         rtc: Option<&Bound<'_, PyDict>>,
         capture: Option<&Bound<'_, PyAny>>,
         noise: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Chunk> {
         let no = pyo3::types::PyBool::new(py, false).to_owned().into_any();
-        let (call, return_attention) = self.call(py, seed, noise, rtc, capture.unwrap_or(&no))?;
+        let (call, return_attention) =
+            self.call(py, seed_arg(seed)?, noise, rtc, capture.unwrap_or(&no))?;
         if let Ok(dict) = inputs.downcast::<PyDict>() {
             let file = arrays::raw_inputs_file(dict)?;
             let shown = file.path().display().to_string();
@@ -345,6 +347,17 @@ impl Policy {
     fn __repr__(&self) -> String {
         format!("Policy({})", self.spec.__repr__())
     }
+}
+
+/// `seed=`: a whole number the noise generator takes (0 ≤ seed < 2**64), refused as a
+/// `VlaError` like every other argument rather than as pyo3's OverflowError.
+fn seed_arg(seed: Option<&Bound<'_, PyAny>>) -> PyResult<Option<u64>> {
+    seed.map(|value| {
+        value
+            .extract::<u64>()
+            .map_err(|_| input_error(format!("seed {value}: a whole number from 0 to 2**64 - 1")))
+    })
+    .transpose()
 }
 
 /// A str or os.PathLike argument as text.

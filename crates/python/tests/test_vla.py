@@ -333,6 +333,8 @@ def test_bad_input_raises_vla_error_with_the_engines_message(push, tmp_path):
     assert "dtype int32" in refused(lambda: push.infer({"base_0_rgb": image.astype(np.int32)}, prompt, state))
     assert "shape [32, 32, 4]" in refused(lambda: push.infer({"base_0_rgb": np.zeros((32, 32, 4), np.uint8)}, prompt, state))
     assert "outside [0, 1]" in refused(lambda: push.infer({"base_0_rgb": image.astype(np.float32)}, prompt, state))
+    assert refused(lambda: push.infer({"base_0_rgb": image}, prompt, state, seed=-1)) == (
+        "seed -1: a whole number from 0 to 2**64 - 1")
     assert "prompt is empty" in refused(lambda: push.infer({"base_0_rgb": image}, "  ", state))
     assert "noise has shape" in refused(lambda: push.infer({"base_0_rgb": image}, prompt, state, noise=np.zeros((3, 3))))
     assert "rtc prefix" in refused(
