@@ -113,7 +113,8 @@ class Policy:
         images: {camera: frame}, names with or without ``observation.images.``; a frame is
         uint8 (H, W, 3) or float (3, H, W) in [0, 1]. seed: this chunk's noise seed (later
         chunks without one take the next seeds). rtc: dict(prefix=(rows, action_dim) robot
-        units, delay=int). capture: True (the strategy's step, else step 2), "all", "0,2,9"
+        units, delay=int[, horizon=int, schedule="zeros"|"ones"|"linear"|"exp",
+        max_guidance=float]). capture: True (the strategy's step, else step 2), "all", "0,2,9"
         or a list of steps; the attention comes back in Chunk.attention.
         """
     def infer_raw(

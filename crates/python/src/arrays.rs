@@ -8,6 +8,7 @@ use std::io::Write;
 use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use vla_core::rtc::{RtcSettings, Schedule};
 use vla_robot::RgbImage;
 
 use crate::error::{input_error, vla_error};
@@ -191,4 +192,60 @@ pub fn raw_inputs_file(inputs: &Bound<'_, PyDict>) -> PyResult<tempfile::NamedTe
     file.write_all(&bytes).map_err(vla_error)?;
     file.flush().map_err(vla_error)?;
     Ok(file)
+}
+
+/// The keys `rtc=` takes: the remainder and its delay, and `vla infer`'s three settings.
+const RTC_KEYS: [&str; 5] = ["prefix", "delay", "horizon", "schedule", "max_guidance"];
+
+/// `rtc=dict(prefix=…, delay=…[, horizon=…, schedule=…, max_guidance=…])`: the remainder's
+/// shape and values, the delay, and the settings (`--rtc-horizon`, `--rtc-schedule`,
+/// `--rtc-max-guidance`; lerobot's `RTCConfig` defaults for those not given). An unknown key
+/// is refused, so a misspelt setting is not silently the default.
+pub fn rtc(rtc: &Bound<'_, PyDict>) -> PyResult<(Vec<usize>, Vec<f32>, usize, RtcSettings)> {
+    let usage = || input_error("rtc: give dict(prefix=<unexecuted actions>, delay=<steps>)");
+    for key in rtc.keys() {
+        let known = key
+            .extract::<String>()
+            .is_ok_and(|k| RTC_KEYS.contains(&k.as_str()));
+        if !known {
+            return Err(input_error(format!(
+                "rtc: unknown key {} (known: {})",
+                key.repr()?,
+                RTC_KEYS.join(", ")
+            )));
+        }
+    }
+    let prefix = rtc.get_item("prefix")?.ok_or_else(usage)?;
+    let delay: usize = rtc
+        .get_item("delay")?
+        .ok_or_else(usage)?
+        .extract()
+        .map_err(|_| input_error("rtc delay: a whole number of control steps ≥ 0"))?;
+    let (shape, values) = f32_values("rtc prefix", &prefix)?;
+    let mut settings = RtcSettings::default();
+    if let Some(horizon) = rtc.get_item("horizon")? {
+        settings.execution_horizon = horizon
+            .extract()
+            .map_err(|_| input_error("rtc horizon: a whole number of actions ≥ 0"))?;
+    }
+    if let Some(schedule) = rtc.get_item("schedule")? {
+        let text: String = schedule
+            .extract()
+            .map_err(|_| input_error("rtc schedule: zeros, ones, linear or exp"))?;
+        settings.schedule = text
+            .parse::<Schedule>()
+            .map_err(|e| input_error(format!("rtc schedule `{text}`: {e}")))?;
+    }
+    if let Some(weight) = rtc.get_item("max_guidance")? {
+        let weight: f64 = weight
+            .extract()
+            .map_err(|_| input_error("rtc max_guidance: a finite number ≥ 0"))?;
+        if !(weight.is_finite() && weight >= 0.0) {
+            return Err(input_error(format!(
+                "rtc max_guidance {weight}: a finite number ≥ 0"
+            )));
+        }
+        settings.max_guidance_weight = weight;
+    }
+    Ok((shape, values, delay, settings))
 }

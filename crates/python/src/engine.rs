@@ -40,6 +40,8 @@ pub struct Call {
     pub seed: Option<u64>,
     pub noise: Option<(Vec<usize>, Vec<f32>)>,
     pub remainder: Option<(Vec<usize>, Vec<f32>, usize)>,
+    /// How real-time chunking shapes its guidance (lerobot's `RTCConfig` unless given).
+    pub rtc: RtcSettings,
     pub capture: StepSelection,
 }
 
@@ -136,6 +138,7 @@ impl Inner {
         };
         let request = self.strategy.request();
         policy.extra_capture = call.capture;
+        policy.rtc = call.rtc;
         if let Some(seed) = call.seed {
             policy.set_seed(seed);
         }
@@ -216,7 +219,7 @@ impl Inner {
                 Some(RtcGuide {
                     remainder: Tensor::from_vec(values, (rows, width), &Device::Cpu)?,
                     delay,
-                    settings: RtcSettings::default(),
+                    settings: call.rtc,
                 })
             }
             None => None,

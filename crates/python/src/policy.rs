@@ -9,6 +9,7 @@ use candle_core::Device;
 use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use vla_core::RtcSettings;
 use vla_robot::{Model, Observation, Precision, PromptFormat, RobotPolicy, StepSelection};
 
 use crate::arrays;
@@ -126,21 +127,11 @@ impl Policy {
         });
         let (capture, return_attention) = capture_steps(capture, &request)?;
         let noise = noise.map(|n| arrays::f32_values("noise", n)).transpose()?;
-        let remainder = match rtc {
-            None => None,
+        let (remainder, rtc) = match rtc {
+            None => (None, RtcSettings::default()),
             Some(rtc) => {
-                let prefix = rtc.get_item("prefix")?.ok_or_else(|| {
-                    input_error("rtc: give dict(prefix=<unexecuted actions>, delay=<steps>)")
-                })?;
-                let delay: usize = rtc
-                    .get_item("delay")?
-                    .ok_or_else(|| {
-                        input_error("rtc: give dict(prefix=<unexecuted actions>, delay=<steps>)")
-                    })?
-                    .extract()
-                    .map_err(|_| input_error("rtc delay: a whole number of control steps ≥ 0"))?;
-                let (shape, values) = arrays::f32_values("rtc prefix", &prefix)?;
-                Some((shape, values, delay))
+                let (shape, values, delay, settings) = arrays::rtc(rtc)?;
+                (Some((shape, values, delay)), settings)
             }
         };
         Ok((
@@ -148,6 +139,7 @@ impl Policy {
                 seed,
                 noise,
                 remainder,
+                rtc,
                 capture,
             },
             return_attention,
@@ -274,7 +266,8 @@ impl Policy {
     /// seed: the noise seed of this chunk (later chunks without a seed take the next seeds);
     /// noise: (chunk, action_width) or (K, chunk, action_width) instead of seeded noise.
     /// rtc: dict(prefix=<the previous chunk's unexecuted actions, rows × action_dim, robot
-    /// units>, delay=<steps that run before this chunk arrives>). capture: None/False (no
+    /// units>, delay=<steps that run before this chunk arrives>[, horizon=, schedule=,
+    /// max_guidance= as --rtc-horizon, --rtc-schedule, --rtc-max-guidance]). capture: None/False (no
     /// attention returned), True (the strategy's step, else step 2), "all", "0,2,9" or a
     /// list of steps; the attention comes back in Chunk.attention.
     #[pyo3(signature = (images, prompt, state=None, seed=None, rtc=None, capture=None, noise=None))]

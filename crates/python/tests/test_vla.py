@@ -196,6 +196,26 @@ def test_rtc_prefix_and_delay_equal_vla_infer(push, tmp_path):
     finite_equal(guided.actions, cli_actions(reply))
     unguided = push.infer({"base_0_rgb": image}, prompt, state, seed=2)
     assert not np.array_equal(guided.actions, unguided.actions)
+    settings = {"horizon": 6, "schedule": "exp", "max_guidance": 2.5}
+    tuned = push.infer({"base_0_rgb": image}, prompt, state, seed=2, rtc={"prefix": prefix, "delay": 3, **settings})
+    reply = cli_json("infer", "--model", PUSH, "--image", tmp_path / "f.png", "--prompt", prompt, state_flag(state),
+                     "--seed", 2, "--rtc-prefix", tmp_path / "prev.npy", "--rtc-delay", 3,
+                     "--rtc-horizon", 6, "--rtc-schedule", "exp", "--rtc-max-guidance", 2.5)
+    finite_equal(tuned.actions, cli_actions(reply))
+    assert not np.array_equal(tuned.actions, guided.actions)
+
+
+def test_rtc_on_the_raw_path_equals_vla_infer_inputs(tmp_path):
+    model = FIXTURES / "tiny_f32_1cam/checkpoint"
+    inputs = FIXTURES / "tiny_f32_1cam/reference.safetensors"
+    policy = vla.Policy.load(model, precision="f32", raw=True)
+    # The remainder is in the model's space here (rows × action width), as the raw path reports.
+    prefix = np.ascontiguousarray(policy.infer_raw(str(inputs), seed=1).actions[4:])
+    np.save(tmp_path / "prev.npy", prefix)
+    guided = policy.infer_raw(str(inputs), rtc={"prefix": prefix, "delay": 2})
+    reply = cli_json("infer", "--model", model, "--inputs", inputs, "--rtc-prefix", tmp_path / "prev.npy", "--rtc-delay", 2)
+    finite_equal(guided.actions, cli_actions(reply))
+    assert not np.array_equal(guided.actions, policy.infer_raw(str(inputs)).actions)
 
 
 def test_float_chw_frames_equal_uint8_hwc_frames(push):
@@ -339,6 +359,9 @@ def test_bad_input_raises_vla_error_with_the_engines_message(push, tmp_path):
     assert "noise has shape" in refused(lambda: push.infer({"base_0_rgb": image}, prompt, state, noise=np.zeros((3, 3))))
     assert "rtc prefix" in refused(
         lambda: push.infer({"base_0_rgb": image}, prompt, state, rtc={"prefix": np.zeros((4, 9), np.float32), "delay": 1})
+    )
+    assert "unknown key 'horizn'" in refused(
+        lambda: push.infer({"base_0_rgb": image}, prompt, state, rtc={"prefix": state[:4].reshape(1, 4), "delay": 1, "horizn": 3})
     )
     # The policy still serves after every refusal.
     assert np.isfinite(push.infer({"base_0_rgb": image}, prompt, state, seed=0).actions).all()
