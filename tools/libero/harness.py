@@ -170,10 +170,14 @@ def run_suite(args) -> dict:
     max_steps = args.max_steps or lenv.MAX_STEPS[args.suite]
     results_path = out / "results.json"
     results = json.loads(results_path.read_text()) if (args.resume and results_path.exists()) else {}
-    for name, value in (("latency_ticks", args.latency), ("max_steps", max_steps), ("states", states)):
+    for name, value in (("latency_ticks", args.latency), ("max_steps", max_steps), ("model", str(args.model))):
         if results.get("meta", {}).get(name, value) != value:
             sys.exit(f"libero harness: --resume with {name}={value}, but {results_path} was run with "
                      f"{results['meta'][name]}; use another --out")
+    done_states = results.get("meta", {}).get("states", [])
+    if states[:len(done_states)] != done_states:  # a longer list extends the cells, another is refused
+        sys.exit(f"libero harness: --resume with --states {args.states}, but {results_path} ran states "
+                 f"{done_states}: a resumed run may only add states after them")
     results.setdefault("meta", {})
     results["meta"].update({
         "model": str(args.model), "chunk": p, "suite": args.suite, "tasks": keys,
@@ -224,9 +228,38 @@ def run_suite(args) -> dict:
     return results
 
 
+def merge(out: Path, dirs: list[str]) -> dict:
+    """One results.json from runs of the same checkpoint and protocol made in parallel (each
+    process its own --out, its own strategies): the cells' union; meta from the first, with
+    every run's command kept."""
+    runs = [json.loads((Path(d) / "results.json").read_text()) for d in dirs]
+    first = runs[0]["meta"]
+    for d, r in zip(dirs, runs):
+        for name in ("model", "suite", "states", "max_steps", "latency_ticks", "server_seed"):
+            if r["meta"].get(name) != first.get(name):
+                sys.exit(f"libero harness --merge: {d} has {name}={r['meta'].get(name)}, the first run "
+                         f"{first.get(name)}")
+    cells, strategies, tasks = {}, [], []
+    for d, r in zip(dirs, runs):
+        for key, cell in r["cells"].items():
+            if key in cells:
+                sys.exit(f"libero harness --merge: cell {key} is in two runs ({d})")
+            cells[key] = cell
+        strategies += [x for x in r["meta"]["strategies"] if x not in strategies]
+        tasks += [t for t in r["meta"]["tasks"] if t not in tasks]
+    meta = dict(first, strategies=strategies, tasks=tasks, command=" ; ".join(r["meta"]["command"] for r in runs),
+                merged_from=[str(d) for d in dirs])
+    out.mkdir(parents=True, exist_ok=True)
+    merged = {"meta": meta, "cells": cells}
+    (out / "results.json").write_text(json.dumps(merged, indent=1) + "\n")
+    return merged
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", required=True)
+    ap.add_argument("--merge", nargs="+", metavar="DIR",
+                    help="instead of running: merge these runs' results.json into --out and write its report")
+    ap.add_argument("--model")
     ap.add_argument("--suite", default="libero_spatial", choices=sorted(lenv.MAX_STEPS))
     ap.add_argument("--tasks", default="0", help="task ids, e.g. 0-9 or 0,1,2,3,5,7,8")
     ap.add_argument("--states", default="0-4", help="initial states (episodes), in order, e.g. 0-4")
@@ -243,7 +276,12 @@ def main():
     ap.add_argument("--out", required=True)
     ap.add_argument("--resume", action="store_true", help="keep the episodes already in OUT/results.json")
     args = ap.parse_args()
-    run_suite(args)
+    if args.merge:
+        merge(Path(args.out), args.merge)
+    elif not args.model:
+        ap.error("--model is required (unless --merge)")
+    else:
+        run_suite(args)
     import report
 
     report.write_report(Path(args.out))
