@@ -87,8 +87,22 @@ def task_key(suite: str, task: int) -> str:
     return f"{suite}:{task}"
 
 
-def run_episode(policy, env: lenv.LiberoEnv, state: int, max_steps: int, latency: int = 0) -> dict:
+def model_sized(request: dict, size) -> dict:
+    """`request` with both 224-px frames letterboxed once more, to the server's `image_resolution`,
+    by openpi-client's resize_with_pad: what collect.py stored for training. (Served a 224-px frame,
+    a lerobot π0.5 checkpoint resizes it itself, with lerobot's torch resize, which is not PIL's.)"""
+    from openpi_client import image_tools
+
+    out = dict(request)
+    for k in ("observation/image", "observation/wrist_image"):
+        out[k] = image_tools.resize_with_pad(request[k], size[0], size[1])
+    return out
+
+
+def run_episode(policy, env: lenv.LiberoEnv, state: int, max_steps: int, latency: int = 0,
+                client_resize: bool = False) -> dict:
     """One episode on initial state `state` (see the module doc)."""
+    size = policy.get_server_metadata()["image_resolution"] if client_resize else None
     dt = 1.0 / CONTROL_HZ
     env.reset(state)
     obs, *_ = env.settle(render_last=True)
@@ -120,6 +134,8 @@ def run_episode(policy, env: lenv.LiberoEnv, state: int, max_steps: int, latency
     try:
         while steps < max_steps and not success:
             request = lenv.observation(obs, env.prompt)
+            if size is not None:
+                request = model_sized(request, size)
             reach.append(float(np.linalg.norm(obs["robot0_eef_pos"] - obs["akita_black_bowl_1_pos"]))
                          if "akita_black_bowl_1_pos" in obs else None)
             t = time.perf_counter()
@@ -170,7 +186,8 @@ def run_suite(args) -> dict:
     max_steps = args.max_steps or lenv.MAX_STEPS[args.suite]
     results_path = out / "results.json"
     results = json.loads(results_path.read_text()) if (args.resume and results_path.exists()) else {}
-    for name, value in (("latency_ticks", args.latency), ("max_steps", max_steps), ("model", str(args.model))):
+    for name, value in (("latency_ticks", args.latency), ("max_steps", max_steps), ("model", str(args.model)),
+                        ("client_resize", args.client_resize)):
         if results.get("meta", {}).get(name, value) != value:
             sys.exit(f"libero harness: --resume with {name}={value}, but {results_path} was run with "
                      f"{results['meta'][name]}; use another --out")
@@ -187,7 +204,7 @@ def run_suite(args) -> dict:
         "held_out": f"{args.suite} fixed initial states {args.states} of each task, in order (episode k = "
                     f"openpi's episode k, fixtures included)",
         "max_steps": max_steps, "server_seed": args.server_seed, "vla": args.vla, "render": lenv.RESOLUTION,
-        "latency_ticks": args.latency, "probe": False, "async_delay": None, "control_period_ms": 1e3 / CONTROL_HZ,
+        "latency_ticks": args.latency, "client_resize": args.client_resize, "probe": False, "async_delay": None, "control_period_ms": 1e3 / CONTROL_HZ,
         "machine": machine(), "commit": commit(), "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
         "vla_binary": binary_info(args.vla), "command": " ".join(sys.argv),
     })
@@ -216,7 +233,8 @@ def run_suite(args) -> dict:
                 t0 = time.time()
                 while len(cell["episodes_data"]) < len(states):
                     s = states[len(cell["episodes_data"])]
-                    cell["episodes_data"].append(run_episode(policy, envs[task], s, max_steps, args.latency))
+                    cell["episodes_data"].append(run_episode(policy, envs[task], s, max_steps, args.latency,
+                                                             args.client_resize))
                     results_path.write_text(json.dumps(results, indent=1) + "\n")
                 close_cell(cell, f"{key:40s}", t0, results, results_path)
         finally:
@@ -235,7 +253,7 @@ def merge(out: Path, dirs: list[str]) -> dict:
     runs = [json.loads((Path(d) / "results.json").read_text()) for d in dirs]
     first = runs[0]["meta"]
     for d, r in zip(dirs, runs):
-        for name in ("model", "suite", "states", "max_steps", "latency_ticks", "server_seed"):
+        for name in ("model", "suite", "states", "max_steps", "latency_ticks", "server_seed", "client_resize"):
             if r["meta"].get(name) != first.get(name):
                 sys.exit(f"libero harness --merge: {d} has {name}={r['meta'].get(name)}, the first run "
                          f"{first.get(name)}")
@@ -268,6 +286,9 @@ def main():
     ap.add_argument("--max-steps", type=int, default=None, help="default: the suite's (220/280/300/520/400)")
     ap.add_argument("--latency", type=int, default=0, metavar="TICKS",
                     help="control ticks the arm holds while each chunk is computed (counted in the step limit)")
+    ap.add_argument("--client-resize", action="store_true",
+                    help="send the frames letterboxed to the model's resolution (how the policies trained here "
+                         "saw them) instead of openpi's 224 px")
     ap.add_argument("--server-seed", type=int, default=0)
     ap.add_argument("--serve-arg", action="append", default=[],
                     help="extra vla serve argument, repeatable (e.g. --serve-arg=--asset-id "

@@ -27,5 +27,8 @@ if [[ "${1:-}" == --short ]]; then
     args=(--tasks 0 --states 0 --max-steps 40 --strategies static:5 autohorizon)
     OUT="${OUT%/}-short"
 fi
+# The policy trained here saw frames letterboxed to its 64 px by openpi-client (collect.py);
+# a published checkpoint gets openpi's 224-px frames.
+[[ "$MODEL" == weights/libero-spatial-p50 ]] && args+=(--client-resize)
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MUJOCO_GL="${MUJOCO_GL:-egl}"
 exec nice -n 15 "$PY" tools/libero/harness.py --model "$MODEL" --vla "$VLA" --out "$OUT" "${args[@]}" "$@"
