@@ -98,6 +98,15 @@ fn wrong_state_length_says_expected_and_got() {
     );
 }
 
+/// A preprocessing refusal is said once: the cause's text is the message's, so it must not
+/// come again as the error's source (anyhow's `{:#}` prints the chain).
+#[test]
+fn a_missing_state_is_said_once() {
+    let line = fails(&["--image", &example(), "--prompt", "pick"]);
+    assert!(line.contains("state has 0 values"), "{line}");
+    assert_eq!(line.matches("state has 0 values").count(), 1, "{line}");
+}
+
 #[test]
 fn non_finite_state_is_refused() {
     for (state, what) in [

@@ -64,13 +64,20 @@ pub enum PolicyError {
     #[error("invalid input: {0}")]
     Input(String),
     /// What the robot sent could not be preprocessed (image, prompt, state, stats, actions),
-    /// typed as the preprocessing crate reports it.
+    /// typed as the preprocessing crate reports it. Not a `source`: the message already holds
+    /// the cause's text, which anyhow's `{:#}` would otherwise print a second time.
     #[error("invalid input: {0}")]
-    Preprocess(#[from] vla_preprocess::PreprocessError),
+    Preprocess(vla_preprocess::PreprocessError),
     #[error("{path}: {reason}")]
     InputFile { path: PathBuf, reason: String },
     #[error("tensor computation failed: {0}")]
     Tensor(#[from] candle_core::Error),
+}
+
+impl From<vla_preprocess::PreprocessError> for PolicyError {
+    fn from(e: vla_preprocess::PreprocessError) -> Self {
+        PolicyError::Preprocess(e)
+    }
 }
 
 pub type Result<T, E = PolicyError> = std::result::Result<T, E>;
