@@ -224,15 +224,12 @@ fn noise_for(
         }
         None => given,
     };
-    let seeded = vla_core::noise::standard_normal(args.seed, (samples, chunk, dim), &device)?;
-    Ok(match given {
-        None => seeded,
-        Some(given) if given.dims()[0] >= samples => given.narrow(0, 0, samples)?,
-        Some(given) => {
-            let rows = given.dims()[0];
-            Tensor::cat(&[given, seeded.narrow(0, rows, samples - rows)?], 0)?
-        }
-    })
+    Ok(vla_core::noise::complete(
+        given,
+        args.seed,
+        (samples, chunk, dim),
+        &device,
+    )?)
 }
 
 fn infer_raw(

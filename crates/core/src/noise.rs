@@ -16,6 +16,26 @@ pub fn standard_normal(seed: u64, shape: (usize, usize, usize), device: &Device)
     )?)
 }
 
+/// Noise for `shape.0` chunks: the given rows first (a caller's noise, K × chunk × width), then
+/// seeded draws for the chunks it did not give — `vla infer --noise`'s rule, for every caller.
+pub fn complete(
+    given: Option<Tensor>,
+    seed: u64,
+    shape: (usize, usize, usize),
+    device: &Device,
+) -> Result<Tensor> {
+    let samples = shape.0;
+    let seeded = standard_normal(seed, shape, device)?;
+    Ok(match given {
+        None => seeded,
+        Some(given) if given.dims()[0] >= samples => given.narrow(0, 0, samples)?,
+        Some(given) => {
+            let rows = given.dims()[0];
+            Tensor::cat(&[given, seeded.narrow(0, rows, samples - rows)?], 0)?
+        }
+    })
+}
+
 /// `n` standard normal values: pairs of Box–Muller draws from SplitMix64's uniforms.
 pub fn standard_normal_values(seed: u64, n: usize) -> Vec<f32> {
     let mut rng = SplitMix64 { state: seed };

@@ -70,15 +70,12 @@ fn noise_tensor(
     chunk: usize,
     width: usize,
 ) -> anyhow::Result<Tensor> {
-    let seeded = vla_core::noise::standard_normal(seed, (samples, chunk, width), &Device::Cpu)?;
-    Ok(match given {
-        None => seeded,
-        Some(given) if given.dims()[0] >= samples => given.narrow(0, 0, samples)?,
-        Some(given) => {
-            let rows = given.dims()[0];
-            Tensor::cat(&[given, seeded.narrow(0, rows, samples - rows)?], 0)?
-        }
-    })
+    Ok(vla_core::noise::complete(
+        given,
+        seed,
+        (samples, chunk, width),
+        &Device::Cpu,
+    )?)
 }
 
 /// The caller's noise as (K, chunk, width), refused unless finite and of that shape.
