@@ -116,6 +116,18 @@ class Server:
         self.log.flush()
 
 
+def ask(policy, request: dict, rtt: list, infer_ms: list):
+    """One request: (actions as float64, the reply's execution horizon); the client's round
+    trip and the server's infer_ms (ms) appended to the two lists."""
+    t = time.perf_counter()
+    reply = policy.infer(request)
+    rtt.append((time.perf_counter() - t) * 1e3)
+    timing = reply.get("policy_timing") or {}
+    if "infer_ms" in timing:
+        infer_ms.append(float(timing["infer_ms"]))
+    return np.asarray(reply["actions"], dtype=np.float64), int(reply["execution_horizon"])
+
+
 def run_episode(policy, env: mwenv.Env, seed: int, max_steps: int, latency: int = 0, probe: bool = False) -> dict:
     from openpi_client import image_tools
 
@@ -148,14 +160,7 @@ def run_episode(policy, env: mwenv.Env, seed: int, max_steps: int, latency: int 
     while steps < max_steps and not success and not done:
         frame = image_tools.resize_with_pad(env.render(), size[0], size[1])
         request = mwenv.request(env, obs, frame)
-        t = time.perf_counter()
-        reply = policy.infer(request)
-        rtt.append((time.perf_counter() - t) * 1e3)
-        timing = reply.get("policy_timing") or {}
-        if "infer_ms" in timing:
-            infer_ms.append(float(timing["infer_ms"]))
-        actions = np.asarray(reply["actions"], dtype=np.float64)
-        h = int(reply["execution_horizon"])
+        actions, h = ask(policy, request, rtt, infer_ms)
         horizons.append(h)
         reach.append(float(np.linalg.norm(obs[4:7] - obs[0:3])))
         ended = False

@@ -58,8 +58,8 @@ def _meta_world_harness():
 
 
 _mw = _meta_world_harness()
-Server, binary_info, close_cell, commit, default_strategies, machine = (
-    _mw.Server, _mw.binary_info, _mw.close_cell, _mw.commit, _mw.default_strategies, _mw.machine)
+Server, ask, binary_info, close_cell, commit, default_strategies, machine = (
+    _mw.Server, _mw.ask, _mw.binary_info, _mw.close_cell, _mw.commit, _mw.default_strategies, _mw.machine)
 
 # openpi's LIBERO example keys -> the cameras openpi's LiberoInputs fills (vla serve --camera-map)
 CAMERA_MAP = ["--camera-map", "observation/image=base_0_rgb", "--camera-map", "observation/wrist_image=left_wrist_0_rgb"]
@@ -138,14 +138,7 @@ def run_episode(policy, env: lenv.LiberoEnv, state: int, max_steps: int, latency
                 request = model_sized(request, size)
             reach.append(float(np.linalg.norm(obs["robot0_eef_pos"] - obs["akita_black_bowl_1_pos"]))
                          if "akita_black_bowl_1_pos" in obs else None)
-            t = time.perf_counter()
-            reply = policy.infer(request)
-            rtt.append((time.perf_counter() - t) * 1e3)
-            timing = reply.get("policy_timing") or {}
-            if "infer_ms" in timing:
-                infer_ms.append(float(timing["infer_ms"]))
-            actions = np.asarray(reply["actions"], dtype=np.float64)
-            h = int(reply["execution_horizon"])
+            actions, h = ask(policy, request, rtt, infer_ms)
             horizons.append(h)
             plan.extend(actions[:h])
             ended = False
