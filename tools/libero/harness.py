@@ -142,9 +142,9 @@ def run_episode(policy, env: lenv.LiberoEnv, state: int, max_steps: int, latency
             horizons.append(h)
             plan.extend(actions[:h])
             ended = False
-            for i in range(latency):
+            for _ in range(latency):
                 stall += 1
-                # the held arm's last tick before the chunk renders nothing: the chunk follows
+                # held ticks render nothing: the next observation is the one after the chunk's last action
                 if ended := tick([0.0] * 6 + [gripper], render=False):
                     break
             while plan and not ended:
