@@ -203,7 +203,7 @@ def run_suite(args) -> dict:
     })
     cells = results.setdefault("cells", {})
     cmap = [] if any(a == "--camera-map" for a in args.serve_arg) else camera_map_for(args.model)
-    results["meta"]["camera_map"] = cmap + [a for a in args.serve_arg]
+    results["meta"]["camera_map"] = cmap + args.serve_arg
     t_all = time.time()
     envs = {}
     for strat in strategies:
